@@ -1,0 +1,96 @@
+cmake_minimum_required(VERSION 3.25)
+project(perron VERSION 0.1.0 LANGUAGES CXX)
+
+set(CMAKE_CXX_STANDARD 20)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_CXX_EXTENSIONS OFF)
+if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
+  set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
+endif()
+
+option(PERRON_BUILD_TESTS "Build the test suite" ON)
+option(PERRON_BUILD_BENCH "Build the Google Benchmark executables" ON)
+option(PERRON_SANITIZE "Build with AddressSanitizer and UndefinedBehaviorSanitizer" OFF)
+
+list(APPEND CMAKE_PREFIX_PATH /usr/share/spectra/cmake)
+include(GNUInstallDirs)
+
+find_package(Eigen3 3.4 REQUIRED NO_MODULE)
+find_package(Spectra REQUIRED)
+find_package(SUNDIALS REQUIRED COMPONENTS arkode nvecserial)
+find_package(tomlplusplus REQUIRED)
+find_package(nlohmann_json 3 REQUIRED)
+find_package(CLI11 REQUIRED)
+find_package(fmt REQUIRED)
+
+if(PERRON_SANITIZE)
+  add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=all)
+  add_link_options(-fsanitize=address,undefined)
+endif()
+
+# Where the CLI finds the plotting module: the source tree when run from the build tree, the
+# installed copy otherwise (see src/plotting.cc).
+set(PERRON_PYTHON_SOURCE_DIR "${CMAKE_CURRENT_SOURCE_DIR}/python")
+set(PERRON_PYTHON_INSTALL_DIR "${CMAKE_INSTALL_FULL_DATADIR}/perron/python")
+
+# PERRON_DEV_MODULES (developers only): a list of module names; when set, only src/NAME.cc and
+# tests/NAME_test.cc of those modules are built (and no CLI), so that one module can be worked
+# on while another is half-written.
+set(PERRON_DEV_MODULES "" CACHE STRING "Build only these modules (development aid)")
+if(PERRON_DEV_MODULES)
+  set(PERRON_SOURCES "")
+  foreach(m ${PERRON_DEV_MODULES})
+    if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/src/${m}.cc)
+      list(APPEND PERRON_SOURCES ${CMAKE_CURRENT_SOURCE_DIR}/src/${m}.cc)
+    endif()
+  endforeach()
+else()
+  file(GLOB PERRON_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/src/*.cc)
+endif()
+add_library(perron ${PERRON_SOURCES})
+add_library(perron::perron ALIAS perron)
+target_include_directories(perron PUBLIC
+  $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>
+  $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)
+target_compile_options(perron PRIVATE -Wall -Wextra -Wpedantic)
+target_compile_definitions(perron PRIVATE
+  PERRON_PYTHON_SOURCE_DIR="${PERRON_PYTHON_SOURCE_DIR}"
+  PERRON_PYTHON_INSTALL_DIR="${PERRON_PYTHON_INSTALL_DIR}")
+target_link_libraries(perron
+  PUBLIC Eigen3::Eigen
+  PRIVATE Spectra::Spectra SUNDIALS::arkode SUNDIALS::nvecserial tomlplusplus::tomlplusplus
+          nlohmann_json::nlohmann_json fmt::fmt)
+set_target_properties(perron PROPERTIES POSITION_INDEPENDENT_CODE ON)
+
+if(NOT PERRON_DEV_MODULES)
+add_executable(perron_cli apps/perron_main.cc)
+set_target_properties(perron_cli PROPERTIES OUTPUT_NAME perron)
+target_compile_options(perron_cli PRIVATE -Wall -Wextra -Wpedantic)
+target_link_libraries(perron_cli PRIVATE perron CLI11::CLI11 fmt::fmt nlohmann_json::nlohmann_json)
+
+install(TARGETS perron_cli RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
+endif()
+install(TARGETS perron EXPORT perronTargets
+  ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR}
+  LIBRARY DESTINATION ${CMAKE_INSTALL_LIBDIR})
+install(DIRECTORY include/perron DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
+install(DIRECTORY python/ DESTINATION ${CMAKE_INSTALL_DATADIR}/perron/python
+  FILES_MATCHING PATTERN "*.py")
+install(EXPORT perronTargets NAMESPACE perron:: DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/perron)
+include(CMakePackageConfigHelpers)
+configure_package_config_file(cmake/perronConfig.cmake.in
+  ${CMAKE_CURRENT_BINARY_DIR}/perronConfig.cmake
+  INSTALL_DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/perron)
+write_basic_package_version_file(${CMAKE_CURRENT_BINARY_DIR}/perronConfigVersion.cmake
+  COMPATIBILITY SameMajorVersion)
+install(FILES ${CMAKE_CURRENT_BINARY_DIR}/perronConfig.cmake
+              ${CMAKE_CURRENT_BINARY_DIR}/perronConfigVersion.cmake
+  DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/perron)
+
+if(PERRON_BUILD_TESTS)
+  enable_testing()
+  add_subdirectory(tests)
+endif()
+if(PERRON_BUILD_BENCH AND NOT PERRON_DEV_MODULES)
+  add_subdirectory(bench)
+endif()

@@ -1,0 +1,81 @@
+#pragma once
+// Spectra and gain design of the three closed loops (corrected forms, see docs/theory.md).
+// With W the designed weights for eigenvalue lambda = rho(W) and Wt = W / lambda:
+//   voltage (pinned, first order):   x' = kV (Wt - I - B) x + ...   Hurwitz iff B != 0 (M-matrix)
+//   reactive power (leaderless):     x' = kQ (Wt - I) x             one structural zero mode
+//   SoC / active power (2nd order):  Ed' = P / T,  P' = -kP L P - kE L Ed,  L = I - Wt
+// For the second-order loop let mu_j (j >= 2) be the non-zero eigenvalues of -L. Each gives the
+// closed-loop pair  s^2 - kP mu s - (kE/T) mu = 0, and (Yu, Chen, Cao 2010) all pairs are in the
+// open left half plane iff
+//     kP^2 T / kE  >  gain_bound = max_j Im(mu_j)^2 / ( -Re(mu_j) |mu_j|^2 ).
+// (With T = 1 this is the theory notes' kP^2/kE > bound; the paper swaps the gains.)
+#include <complex>
+#include <optional>
+#include <span>
+#include <vector>
+
+#include "perron/graph.hpp"
+
+namespace perron {
+
+// Dense eigen-decompositions are used up to this many agents; above it the analysis uses
+// Spectra's Arnoldi on the sparse operator for the rightmost eigenvalues and the gain bound
+// (which needs every eigenvalue) is not available.
+inline constexpr NodeIndex kDenseSpectrumMaxNodes = 2000;
+
+// One first-order loop  x' = gain (W/lambda - I - diag(pinning)) x.
+struct FirstOrderLoop {
+  const Graph* graph = nullptr;
+  std::span<const double> weights;  // aligned with graph->in_neighbours()
+  double eigenvalue = 1.0;          // lambda = rho(W)
+  std::span<const double> pinning;  // b_i >= 0, size n, or empty for none (leaderless)
+  double gain = 1.0;
+};
+
+struct LoopSpectrum {
+  // Eigenvalues of the closed-loop matrix (all of them when dense, else the rightmost few).
+  std::vector<std::complex<double>> eigenvalues;
+  bool complete = false;            // eigenvalues holds the whole spectrum
+  int structural_zero_modes = 0;    // excluded from the abscissa (leaderless: 1; 2nd order: 2)
+  double spectral_abscissa = 0.0;   // max Re over non-structural eigenvalues
+  double decay_rate = 0.0;          // -spectral_abscissa
+  bool stable = false;              // spectral_abscissa < 0
+};
+
+LoopSpectrum analyze_first_order(const FirstOrderLoop& loop);
+
+struct SecondOrderLoop {
+  const Graph* graph = nullptr;
+  std::span<const double> weights;
+  double eigenvalue = 1.0;
+  double power_gain = 1.0;   // kP (velocity gain; the paper's k1 in eq. Eu)
+  double energy_gain = 1.0;  // kE (position gain; the paper's k2 in eq. Eu)
+  double time_scale = 1.0;   // T in dE/dt = -(1/T) KP P
+};
+
+struct SecondOrderAnalysis {
+  LoopSpectrum closed_loop;                 // eigenvalues of the 2n x 2n closed loop
+  std::optional<double> gain_bound;         // max_j Im(mu)^2 / (-Re(mu) |mu|^2); empty if unknown
+  double gain_ratio = 0.0;                  // kP^2 T / kE
+  std::optional<bool> condition_holds;      // gain_ratio > gain_bound
+  std::optional<double> min_power_gain;     // sqrt(gain_bound kE / T): the smallest stable kP
+};
+
+SecondOrderAnalysis analyze_second_order(const SecondOrderLoop& loop);
+
+// The bound alone, from the eigenvalues mu of -(I - W/lambda) (zero eigenvalues ignored).
+double second_order_gain_bound(std::span<const std::complex<double>> laplacian_eigenvalues);
+
+// Gain recommendation for the second-order loop: for a given kE, the kP that maximises the
+// decay rate over kP in [min_power_gain * (1 + margin), kP_max] (golden-section on the
+// closed-form roots), and the decay rate reached. Requires the full spectrum (dense sizes).
+struct GainRecommendation {
+  double power_gain = 0.0;
+  double energy_gain = 0.0;
+  double decay_rate = 0.0;
+  double min_power_gain = 0.0;
+};
+GainRecommendation recommend_power_gain(const SecondOrderLoop& loop, double margin = 0.2,
+                                        double max_power_gain = 100.0);
+
+}  // namespace perron

@@ -1,0 +1,25 @@
+find_package(GTest REQUIRED)
+find_package(rapidcheck REQUIRED)
+include(GoogleTest)
+
+# One executable for the whole suite keeps link time low on a 2-core machine; ctest still
+# lists every test case separately through gtest_discover_tests.
+if(PERRON_DEV_MODULES)
+  set(PERRON_TEST_SOURCES "")
+  foreach(m ${PERRON_DEV_MODULES})
+    if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/${m}_test.cc)
+      list(APPEND PERRON_TEST_SOURCES ${CMAKE_CURRENT_SOURCE_DIR}/${m}_test.cc)
+    endif()
+  endforeach()
+else()
+  file(GLOB PERRON_TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/*_test.cc)
+endif()
+add_executable(perron_tests ${PERRON_TEST_SOURCES})
+target_link_libraries(perron_tests PRIVATE perron GTest::gtest_main rapidcheck fmt::fmt
+  nlohmann_json::nlohmann_json Spectra::Spectra)
+target_compile_definitions(perron_tests PRIVATE PERRON_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+if(TARGET perron_cli)
+  target_compile_definitions(perron_tests PRIVATE PERRON_CLI="$<TARGET_FILE:perron_cli>")
+  add_dependencies(perron_tests perron_cli)
+endif()
+gtest_discover_tests(perron_tests DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 300)

@@ -29,6 +29,8 @@ Graph Graph::from_links(std::vector<std::string> ids, std::span<const Link> link
 
   // Counting sort by target gives CSR rows; then sort each row by source and look for repeats.
   std::vector<LinkIndex> offsets(static_cast<std::size_t>(n) + 1, 0);
+  constexpr std::size_t kNone = static_cast<std::size_t>(-1);
+  std::size_t first_self_loop = kNone;
   for (std::size_t k = 0; k < links.size(); ++k) {
     const Link& l = links[k];
     if (l.source < 0 || l.source >= n || l.target < 0 || l.target >= n) {
@@ -36,11 +38,9 @@ Graph Graph::from_links(std::vector<std::string> ids, std::span<const Link> link
                            std::to_string(n) + ")",
                        origin.file, origin_line(origin, k));
     }
-    if (l.source == l.target) {
-      throw InputError("self-loop on agent '" + g.ids_[static_cast<std::size_t>(l.source)] +
-                           "' (an agent does not receive its own state over a link)",
-                       origin.file, origin_line(origin, k));
-    }
+    // Remember the first self-loop rather than throwing: a duplicate link earlier in the input
+    // is the first problem and must be the one reported.
+    if (l.source == l.target && first_self_loop == kNone) first_self_loop = k;
     ++offsets[static_cast<std::size_t>(l.target) + 1];
   }
   for (std::size_t i = 0; i < static_cast<std::size_t>(n); ++i) offsets[i + 1] += offsets[i];
@@ -52,18 +52,38 @@ Graph Graph::from_links(std::vector<std::string> ids, std::span<const Link> link
         links[k].source, k};
   }
   g.in_neighbours_.resize(links.size());
+  std::size_t first_duplicate = kNone;
+  std::size_t duplicate_of = 0;
+  NodeIndex duplicate_target = 0;
   for (NodeIndex i = 0; i < n; ++i) {
     auto b = entries.begin() + offsets[static_cast<std::size_t>(i)];
     auto e = entries.begin() + offsets[static_cast<std::size_t>(i) + 1];
     std::sort(b, e);
     for (auto it = b; it != e; ++it) {
-      if (it != b && it->first == (it - 1)->first) {
-        throw InputError("duplicate link " + g.ids_[static_cast<std::size_t>(it->first)] + " -> " +
-                             g.ids_[static_cast<std::size_t>(i)],
-                         origin.file, origin_line(origin, std::max(it->second, (it - 1)->second)));
+      // Within equal sources the entries are sorted by link number, so it->second is the
+      // repeat; keep the earliest repeat over all rows.
+      if (it != b && it->first == (it - 1)->first && it->second < first_duplicate) {
+        first_duplicate = it->second;
+        duplicate_of = (it - 1)->second;
+        duplicate_target = i;
       }
       g.in_neighbours_[static_cast<std::size_t>(it - entries.begin())] = it->first;
     }
+  }
+  if (first_self_loop != kNone && first_self_loop < first_duplicate) {
+    const Link& l = links[first_self_loop];
+    throw InputError("self-loop on agent '" + g.ids_[static_cast<std::size_t>(l.source)] +
+                         "' (an agent does not receive its own state over a link)",
+                     origin.file, origin_line(origin, first_self_loop));
+  }
+  if (first_duplicate != kNone) {
+    const int earlier = origin_line(origin, duplicate_of);
+    throw InputError("duplicate link " +
+                         g.ids_[static_cast<std::size_t>(links[first_duplicate].source)] + " -> " +
+                         g.ids_[static_cast<std::size_t>(duplicate_target)] +
+                         (earlier > 0 ? " (first given on line " + std::to_string(earlier) + ")"
+                                      : std::string()),
+                     origin.file, origin_line(origin, first_duplicate));
   }
   g.row_offsets_ = std::move(offsets);
   return g;

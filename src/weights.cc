@@ -1,0 +1,153 @@
+// Weight design (the paper's Lemma 1, eq. Wm): find w_ij > 0 on the links of Z with
+//     sum_{j in N_i} w_ij v_j = lambda v_i    for every agent i,
+// i.e. W v = lambda v for W = Z o Omega. Written as M w = lambda v, the n x m matrix M has one
+// column per link k = (j -> i) with the single non-zero M(i, k) = v_j. The rows of M have
+// disjoint supports, so M M^T = diag(s_i), s_i = sum_{k in N_i} v_k^2, and the Moore-Penrose
+// solution w = M^T (M M^T)^{-1} lambda v is, link by link,
+//     w_ij = lambda v_i v_j / s_i            (min_norm_weights, O(m), one pass over the CSR).
+// It needs only agent i's own row (distributed), and is > 0 whenever v > 0. Since v > 0 is an
+// eigenvector of the irreducible non-negative W, Perron-Frobenius makes lambda = rho(W).
+// pinv_weights solves the same system densely (complete orthogonal decomposition, whose solve()
+// is the minimum-norm least-squares solution) and serves as an independent test oracle.
+#include "perron/weights.hpp"
+
+#include <fmt/format.h>
+
+#include <Eigen/Dense>
+#include <algorithm>
+#include <cmath>
+#include <limits>
+
+#include "perron/connectivity.hpp"
+#include "perron/error.hpp"
+#include "perron/perron_root.hpp"
+
+namespace perron {
+
+namespace {
+
+void validate_target(const Graph& graph, std::span<const double> target, double eigenvalue) {
+  const auto n = static_cast<std::size_t>(graph.num_nodes());
+  if (target.size() != n) {
+    throw InputError(
+        fmt::format("target has {} values but the graph has {} agents", target.size(), n));
+  }
+  for (std::size_t i = 0; i < n; ++i) {
+    if (!std::isfinite(target[i]) || target[i] <= 0.0) {
+      throw InputError(fmt::format("target value for agent '{}' must be finite and > 0, got {}",
+                                   graph.id(static_cast<NodeIndex>(i)), target[i]));
+    }
+  }
+  if (!std::isfinite(eigenvalue) || eigenvalue <= 0.0) {
+    throw InputError(fmt::format("eigenvalue lambda must be finite and > 0, got {}", eigenvalue));
+  }
+}
+
+void validate_design(const Graph& graph, std::span<const double> target, double eigenvalue) {
+  validate_target(graph, target, eigenvalue);
+  require_strongly_connected(graph);
+  // A strongly connected graph with n >= 2 gives every agent an in-neighbour (s_i > 0); a lone
+  // agent has no link, so W = [0] and W v = lambda v has no solution for lambda > 0.
+  if (graph.num_nodes() < 2) {
+    throw InputError("weight design needs at least 2 agents (a single agent '" + graph.id(0) +
+                     "' has no links, so W v = lambda v cannot hold for lambda > 0)");
+  }
+}
+
+}  // namespace
+
+void min_norm_weights(const Graph& graph, std::span<const double> target, double eigenvalue,
+                      std::span<double> weights_out) {
+  const auto offsets = graph.row_offsets();
+  const auto nbrs = graph.in_neighbours();
+  const auto n = static_cast<std::size_t>(graph.num_nodes());
+  for (std::size_t i = 0; i < n; ++i) {
+    const auto b = static_cast<std::size_t>(offsets[i]);
+    const auto e = static_cast<std::size_t>(offsets[i + 1]);
+    double s = 0.0;  // s_i = sum_{j in N_i} v_j^2
+    for (std::size_t k = b; k < e; ++k) {
+      const double vj = target[static_cast<std::size_t>(nbrs[k])];
+      s += vj * vj;
+    }
+    const double c = eigenvalue * target[i] / s;  // w_ij = (lambda v_i / s_i) v_j
+    for (std::size_t k = b; k < e; ++k)
+      weights_out[k] = c * target[static_cast<std::size_t>(nbrs[k])];
+  }
+}
+
+std::vector<double> pinv_weights(const Graph& graph, std::span<const double> target,
+                                 double eigenvalue) {
+  const LinkIndex m = graph.num_links();
+  if (m > kPinvMaxLinks) {
+    throw InputError(fmt::format(
+        "pinv method is limited to {} links (this graph has {}); use min-norm", kPinvMaxLinks, m));
+  }
+  const auto n = static_cast<Eigen::Index>(graph.num_nodes());
+  // M(i, k) = v_j for link k = (j -> i); right-hand side lambda v.
+  Eigen::MatrixXd mat = Eigen::MatrixXd::Zero(n, static_cast<Eigen::Index>(m));
+  Eigen::VectorXd rhs(n);
+  const auto offsets = graph.row_offsets();
+  const auto nbrs = graph.in_neighbours();
+  for (Eigen::Index i = 0; i < n; ++i) {
+    rhs(i) = eigenvalue * target[static_cast<std::size_t>(i)];
+    for (auto k = offsets[static_cast<std::size_t>(i)];
+         k < offsets[static_cast<std::size_t>(i) + 1]; ++k) {
+      mat(i, static_cast<Eigen::Index>(k)) =
+          target[static_cast<std::size_t>(nbrs[static_cast<std::size_t>(k)])];
+    }
+  }
+  const Eigen::VectorXd w = mat.completeOrthogonalDecomposition().solve(rhs);
+  return std::vector<double>(w.data(), w.data() + w.size());
+}
+
+WeightCertificate certify_weights(const Graph& graph, std::span<const double> target,
+                                  double eigenvalue, std::span<const double> weights) {
+  validate_target(graph, target, eigenvalue);
+  if (weights.size() != static_cast<std::size_t>(graph.num_links())) {
+    throw InputError(fmt::format("weights has {} values but the graph has {} links", weights.size(),
+                                 graph.num_links()));
+  }
+  WeightCertificate c;
+  // Residual of the design equation, relative per agent: |(W v)_i - lambda v_i| / (lambda v_i).
+  const auto offsets = graph.row_offsets();
+  const auto nbrs = graph.in_neighbours();
+  const auto n = static_cast<std::size_t>(graph.num_nodes());
+  for (std::size_t i = 0; i < n; ++i) {
+    double wv = 0.0;
+    for (auto k = offsets[i]; k < offsets[i + 1]; ++k) {
+      const auto ku = static_cast<std::size_t>(k);
+      wv += weights[ku] * target[static_cast<std::size_t>(nbrs[ku])];
+    }
+    const double lv = eigenvalue * target[i];
+    c.max_residual = std::max(c.max_residual, std::abs(wv - lv) / lv);
+  }
+  c.min_weight = weights.empty() ? 0.0 : *std::min_element(weights.begin(), weights.end());
+  // rho(W) from scratch (not from v): perron_root validates the weights (> 0, finite) and the
+  // graph (strongly connected).
+  const PerronResult right = perron_root(graph, weights);
+  c.perron_root = right.root;
+  c.perron_lower = right.lower_bound;
+  c.perron_upper = right.upper_bound;
+  // Left Perron vector u (u^T W = lambda u^T), scaled so that u . v = 1: the consensus value of
+  // x' = (W / lambda - I) x is v (u . x0).
+  c.left_vector = left_perron_vector(graph, weights, target).vector;
+  return c;
+}
+
+WeightDesign design_weights(const Graph& graph, std::span<const double> target, double eigenvalue,
+                            WeightMethod method) {
+  validate_design(graph, target, eigenvalue);
+  WeightDesign d;
+  d.target.assign(target.begin(), target.end());
+  d.eigenvalue = eigenvalue;
+  if (method == WeightMethod::kPinv) {
+    d.weights = pinv_weights(graph, target, eigenvalue);
+  } else {
+    d.weights.resize(static_cast<std::size_t>(graph.num_links()));
+    min_norm_weights(graph, target, eigenvalue, d.weights);
+  }
+  d.certificate = certify_weights(graph, target, eigenvalue, d.weights);
+  return d;
+}
+
+}  // namespace perron

@@ -1,0 +1,432 @@
+// Tests of perron_root / left_perron_vector. They state mathematics: Perron-Frobenius
+// (A x = rho x, x > 0), Collatz-Wielandt bracketing, and closed forms where one is known
+// (ring, weighted ring, K_n, two cycles sharing a path). A dense Eigen::EigenSolver is the
+// independent oracle on small graphs. Every random generator is seeded.
+#include "perron/perron_root.hpp"
+
+#include <gtest/gtest.h>
+
+#include <Eigen/Dense>
+#include <algorithm>
+#include <cmath>
+#include <numeric>
+#include <random>
+#include <set>
+#include <string>
+#include <utility>
+#include <vector>
+
+#include "perron/connectivity.hpp"
+#include "perron/error.hpp"
+#include "perron/graph.hpp"
+
+namespace perron {
+namespace {
+
+std::vector<std::string> make_ids(int n) {
+  std::vector<std::string> ids;
+  for (int i = 0; i < n; ++i) ids.push_back("a" + std::to_string(i));
+  return ids;
+}
+
+// Strongly connected by construction: a random Hamiltonian cycle plus `extra` random links.
+Graph random_strong_graph(int n, int extra, std::mt19937_64& rng) {
+  std::vector<NodeIndex> perm(static_cast<std::size_t>(n));
+  std::iota(perm.begin(), perm.end(), 0);
+  std::shuffle(perm.begin(), perm.end(), rng);
+  std::set<std::pair<NodeIndex, NodeIndex>> seen;
+  std::vector<Link> links;
+  for (int i = 0; i < n; ++i) {
+    const Link l{perm[static_cast<std::size_t>(i)], perm[static_cast<std::size_t>((i + 1) % n)]};
+    if (seen.insert({l.source, l.target}).second) links.push_back(l);
+  }
+  std::uniform_int_distribution<NodeIndex> node(0, n - 1);
+  const long long max_links = static_cast<long long>(n) * (n - 1);
+  for (int e = 0; e < extra && static_cast<long long>(links.size()) < max_links; ++e) {
+    const NodeIndex s = node(rng), t = node(rng);
+    if (s != t && seen.insert({s, t}).second) links.push_back({s, t});
+  }
+  return Graph::from_links(make_ids(n), links);
+}
+
+Graph ring(int n) {
+  std::vector<Link> links;
+  for (int i = 0; i < n; ++i) links.push_back({i, (i + 1) % n});
+  return Graph::from_links(make_ids(n), links);
+}
+
+// Dense A with A(i, j) = weight of link j -> i, read from the links (not from the CSR walk used
+// by the solver).
+Eigen::MatrixXd dense(const Graph& g, const std::vector<double>& w) {
+  const auto n = g.num_nodes();
+  Eigen::MatrixXd a = Eigen::MatrixXd::Zero(n, n);
+  const auto links = g.links();
+  for (std::size_t k = 0; k < links.size(); ++k) {
+    a(links[k].target, links[k].source) = w.empty() ? 1.0 : w[k];
+  }
+  return a;
+}
+
+struct Oracle {
+  double root;
+  Eigen::VectorXd vector;  // positive, unit 2-norm
+};
+
+Oracle dense_oracle(const Eigen::MatrixXd& a) {
+  Eigen::EigenSolver<Eigen::MatrixXd> es(a);
+  Eigen::Index best = 0;
+  es.eigenvalues().real().maxCoeff(&best);  // the Perron root has the largest real part
+  Eigen::VectorXcd z = es.eigenvectors().col(best);
+  Eigen::Index big = 0;
+  z.cwiseAbs().maxCoeff(&big);
+  z *= std::conj(z(big)) / std::abs(z(big));
+  Eigen::VectorXd x = z.real();
+  x /= x.norm();
+  return {es.eigenvalues()(best).real(), x};
+}
+
+std::vector<double> random_weights(const Graph& g, std::mt19937_64& rng) {
+  std::uniform_real_distribution<double> u(0.1, 10.0);
+  std::vector<double> w(static_cast<std::size_t>(g.num_links()));
+  for (double& e : w) e = u(rng);
+  return w;
+}
+
+void expect_matches_oracle(const Graph& g, const std::vector<double>& w, const std::string& what) {
+  SCOPED_TRACE(what);
+  const PerronResult r = perron_root(g, w);
+  const Oracle o = dense_oracle(dense(g, w));
+  ASSERT_TRUE(r.converged) << "gap " << r.relative_gap() << " after " << r.iterations;
+  EXPECT_LE(r.relative_gap(), 1e-12);
+  EXPECT_NEAR(r.root, o.root, 1e-10 * o.root);
+  // Collatz-Wielandt bracket (slack for the oracle's own rounding).
+  EXPECT_LE(r.lower_bound, o.root * (1 + 1e-12));
+  EXPECT_GE(r.upper_bound, o.root * (1 - 1e-12));
+  EXPECT_LE(r.lower_bound, r.root);
+  EXPECT_GE(r.upper_bound, r.root);
+  ASSERT_EQ(r.vector.size(), static_cast<std::size_t>(g.num_nodes()));
+  double norm2 = 0.0;
+  for (std::size_t i = 0; i < r.vector.size(); ++i) {
+    EXPECT_GT(r.vector[i], 0.0);
+    EXPECT_NEAR(r.vector[i], o.vector(static_cast<Eigen::Index>(i)), 1e-8);
+    norm2 += r.vector[i] * r.vector[i];
+  }
+  EXPECT_NEAR(norm2, 1.0, 1e-13);
+  EXPECT_EQ(r.primitive, graph_period(g) == 1);
+}
+
+TEST(PerronRoot, MatchesDenseOracleOnRandomStronglyConnectedDigraphs) {
+  for (std::uint64_t seed = 1; seed <= 50; ++seed) {
+    std::mt19937_64 rng(seed);
+    const int n = std::uniform_int_distribution<int>(3, 200)(rng);
+    // From a bare Hamiltonian cycle (imprimitive) to ~4 extra links per node.
+    const int extra = std::uniform_int_distribution<int>(0, 4 * n)(rng);
+    const Graph g = random_strong_graph(n, extra, rng);
+    expect_matches_oracle(g, {}, "unweighted seed " + std::to_string(seed));
+    expect_matches_oracle(g, random_weights(g, rng), "weighted seed " + std::to_string(seed));
+  }
+}
+
+TEST(PerronRoot, PeriodicGraphsWithLargeClasses) {
+  // Layered graph with period 3: every link goes from layer r to layer r+1 mod 3, so the
+  // spectrum is invariant under rotation by 2 pi / 3 and power iteration on A would oscillate.
+  for (std::uint64_t seed = 1; seed <= 10; ++seed) {
+    std::mt19937_64 rng(100 + seed);
+    const int layer = 20, n = 3 * layer;
+    std::set<std::pair<NodeIndex, NodeIndex>> seen;
+    std::vector<Link> links;
+    std::uniform_int_distribution<int> pick(0, layer - 1);
+    for (int r = 0; r < 3; ++r) {
+      for (int a = 0; a < layer; ++a) {  // a ring through the layers keeps it strongly connected
+        const NodeIndex s = r * layer + a;
+        const NodeIndex t = r == 2 ? static_cast<NodeIndex>((a + 1) % layer) : (r + 1) * layer + a;
+        seen.insert({s, t});
+        links.push_back({s, t});
+      }
+      for (int e = 0; e < 3 * layer; ++e) {
+        const NodeIndex s = r * layer + pick(rng), t = ((r + 1) % 3) * layer + pick(rng);
+        if (seen.insert({s, t}).second) links.push_back({s, t});
+      }
+    }
+    const Graph g = Graph::from_links(make_ids(n), links);
+    ASSERT_EQ(graph_period(g), 3);
+    expect_matches_oracle(g, {}, "layered seed " + std::to_string(seed));
+    expect_matches_oracle(g, random_weights(g, rng), "layered weighted " + std::to_string(seed));
+    EXPECT_FALSE(perron_root(g).primitive);
+  }
+}
+
+TEST(PerronRoot, DirectedRingHasRootOneAndUniformVector) {
+  const int n = 1000;
+  const PerronResult r = perron_root(ring(n));
+  EXPECT_TRUE(r.converged);
+  EXPECT_FALSE(r.primitive);
+  EXPECT_EQ(r.root, 1.0);
+  EXPECT_EQ(r.lower_bound, 1.0);
+  EXPECT_EQ(r.upper_bound, 1.0);
+  for (double x : r.vector) EXPECT_NEAR(x, 1.0 / std::sqrt(double(n)), 1e-15);
+}
+
+TEST(PerronRoot, WeightedRingRootIsGeometricMeanOfWeights) {
+  // A^n = (prod_k w_k) I on a directed cycle, so rho = (prod w)^(1/n).
+  for (int n : {2, 7, 1000, 10000}) {
+    std::mt19937_64 rng(static_cast<std::uint64_t>(n));
+    const Graph g = ring(n);
+    const std::vector<double> w = random_weights(g, rng);
+    double log_sum = 0.0;
+    for (double e : w) log_sum += std::log(e);
+    const double rho = std::exp(log_sum / n);
+    const PerronResult r = perron_root(g, w);
+    EXPECT_TRUE(r.converged) << n;
+    EXPECT_FALSE(r.primitive);
+    EXPECT_NEAR(r.root, rho, 1e-12 * rho) << n;
+    EXPECT_LE(r.relative_gap(), 1e-12);
+  }
+}
+
+TEST(PerronRoot, TwoCyclesSharingAPathSolveTheirCharacteristicEquation) {
+  // A ring of n plus the chord a -> b makes a second cycle of length L; no two cycles are
+  // disjoint, so det(lambda I - Z) = lambda^n - lambda^(n - L) - 1 and rho is its positive root.
+  struct Case {
+    int n, a, b;
+  };
+  for (const Case c : {Case{50, 0, 25}, Case{200, 10, 7}, Case{1000, 0, 998}, Case{1000, 0, 500}}) {
+    std::vector<Link> links;
+    for (int i = 0; i < c.n; ++i) links.push_back({i, (i + 1) % c.n});
+    links.push_back({c.a, c.b});
+    const Graph g = Graph::from_links(make_ids(c.n), links);
+    const int len = ((c.a - c.b) % c.n + c.n) % c.n + 1;
+    const PerronResult r = perron_root(g);
+    SCOPED_TRACE("n " + std::to_string(c.n) + " L " + std::to_string(len));
+    EXPECT_EQ(r.primitive, std::gcd(c.n, len) == 1);
+    ASSERT_TRUE(r.converged) << r.relative_gap() << " after " << r.iterations;
+    const double rho = r.root;
+    // f(rho) = rho^n - rho^(n-L) - 1 in scaled form: 1 - rho^-L - rho^-n = 0.
+    // |f'| <= (n + L) / rho and rho carries a relative error <= the CW gap.
+    EXPECT_NEAR(1.0 - std::pow(rho, -len) - std::pow(rho, -c.n), 0.0, (c.n + len) * 1e-12);
+    if (c.n <= 200) expect_matches_oracle(g, {}, "oracle");
+  }
+}
+
+TEST(PerronRoot, CompleteDigraphHasRootNMinusOne) {
+  for (int n = 2; n <= 30; ++n) {
+    std::vector<Link> links;
+    for (int i = 0; i < n; ++i) {
+      for (int j = 0; j < n; ++j) {
+        if (i != j) links.push_back({j, i});
+      }
+    }
+    const PerronResult r = perron_root(Graph::from_links(make_ids(n), links));
+    EXPECT_TRUE(r.converged);
+    EXPECT_EQ(r.primitive, n >= 3);  // K_2 is a 2-cycle
+    EXPECT_NEAR(r.root, n - 1.0, 1e-12 * n);
+    for (double x : r.vector) EXPECT_NEAR(x, 1.0 / std::sqrt(double(n)), 1e-14);
+  }
+}
+
+TEST(PerronRoot, NetworkxConventionCentralitySumsOverInLinks) {
+  // The notes' 4-agent example, links j -> i: 1->2, 2->3, 3->4, 4->1, 1->3. networkx's
+  // eigenvector_centrality on these edges (source -> target) satisfies
+  //     rho x_i = sum over in-links j -> i of x_j,
+  // checked here on the edge list itself. Cycles of lengths 4 and 3 share a path, so
+  // rho^4 = rho + 1 (rho = 1.2207...).
+  const std::vector<std::pair<int, int>> edges{{1, 2}, {2, 3}, {3, 4}, {4, 1}, {1, 3}};
+  std::vector<Link> links;
+  for (auto [j, i] : edges) links.push_back({j - 1, i - 1});
+  const Graph g = Graph::from_links({"1", "2", "3", "4"}, links);
+  const PerronResult r = perron_root(g);
+  ASSERT_TRUE(r.converged);
+  EXPECT_TRUE(r.primitive);
+  // The contract is a relative CW gap <= 1e-12, so compare at that level.
+  EXPECT_NEAR(std::pow(r.root, 4), r.root + 1.0, 4e-12);
+  EXPECT_NEAR(r.root, 1.2207, 1e-4);
+  std::vector<double> in_sum(4, 0.0);
+  for (auto [j, i] : edges)
+    in_sum[static_cast<std::size_t>(i - 1)] += r.vector[static_cast<std::size_t>(j - 1)];
+  for (std::size_t i = 0; i < 4; ++i)
+    EXPECT_NEAR(in_sum[i], r.root * r.vector[i], 1e-12 * r.root * r.vector[i]);
+  // Agent 3 hears from 1 and 2, so it is the most central.
+  EXPECT_EQ(std::max_element(r.vector.begin(), r.vector.end()) - r.vector.begin(), 2);
+}
+
+TEST(PerronRoot, SlowlyMixingTwoClusterGraphStillConverges) {
+  // Two dense random clusters joined by one link each way: lambda_2 is close to rho, so plain
+  // power iteration needs many sweeps (this exercises the Arnoldi stage).
+  for (std::uint64_t seed = 1; seed <= 5; ++seed) {
+    std::mt19937_64 rng(700 + seed);
+    const int half = 100, n = 2 * half;
+    std::set<std::pair<NodeIndex, NodeIndex>> seen;
+    std::vector<Link> links;
+    std::uniform_int_distribution<int> pick(0, half - 1);
+    for (int c = 0; c < 2; ++c) {
+      for (int a = 0; a < half; ++a) {
+        const NodeIndex s = c * half + a, t = c * half + (a + 1) % half;
+        seen.insert({s, t});
+        links.push_back({s, t});
+      }
+      for (int e = 0; e < 8 * half; ++e) {
+        const NodeIndex s = c * half + pick(rng), t = c * half + pick(rng);
+        if (s != t && seen.insert({s, t}).second) links.push_back({s, t});
+      }
+    }
+    links.push_back({0, half});
+    links.push_back({half, 0});
+    const Graph g = Graph::from_links(make_ids(n), links);
+    expect_matches_oracle(g, {}, "two clusters seed " + std::to_string(seed));
+  }
+}
+
+TEST(PerronRoot, TwoNearlyIdenticalLargeClustersConverge) {
+  // Two copies of one random cluster (6000 agents each), a bridge each way and two extra links
+  // in the first copy: lambda_2 is close to rho and the graph is too large for the sparse-LU
+  // stage, so this goes through the Arnoldi stage.
+  std::mt19937_64 rng(701);
+  const int half = 6000;
+  std::set<std::pair<NodeIndex, NodeIndex>> seen;
+  std::vector<Link> one, links;
+  std::uniform_int_distribution<int> pick(0, half - 1);
+  for (int a = 0; a < half; ++a) {
+    seen.insert({a, (a + 1) % half});
+    one.push_back({a, (a + 1) % half});
+  }
+  for (int e = 0; e < 4 * half; ++e) {
+    const NodeIndex s = pick(rng), t = pick(rng);
+    if (s != t && seen.insert({s, t}).second) one.push_back({s, t});
+  }
+  for (int c = 0; c < 2; ++c) {
+    for (const Link l : one) links.push_back({l.source + c * half, l.target + c * half});
+  }
+  links.push_back({0, half});
+  links.push_back({half, 0});
+  for (const Link l : {Link{half / 2, half / 3}, Link{half / 3 + 1, half / 2 + 1}}) {
+    if (seen.insert({l.source, l.target}).second) links.push_back(l);
+  }
+  const Graph g = Graph::from_links(make_ids(2 * half), links);
+  const PerronResult r = perron_root(g);
+  ASSERT_TRUE(r.converged) << r.relative_gap();
+  std::vector<double> ax(r.vector.size(), 0.0);
+  for (const Link& l : g.links()) {
+    ax[static_cast<std::size_t>(l.target)] += r.vector[static_cast<std::size_t>(l.source)];
+  }
+  for (std::size_t i = 0; i < ax.size(); ++i) {
+    ASSERT_GT(r.vector[i], 0.0);
+    EXPECT_NEAR(ax[i], r.root * r.vector[i], 1e-12 * r.root * r.vector[i]);
+  }
+}
+
+TEST(PerronRoot, LargeRandomGraphCertifiesItself) {
+  std::mt19937_64 rng(4242);
+  const int n = 100000;
+  const Graph g = random_strong_graph(n, 4 * n, rng);
+  const PerronResult r = perron_root(g);
+  EXPECT_TRUE(r.converged);
+  EXPECT_LE(r.relative_gap(), 1e-12);
+  EXPECT_TRUE(r.primitive);
+  // The eigen-equation residual, componentwise, recomputed from the link list.
+  std::vector<double> ax(static_cast<std::size_t>(n), 0.0);
+  for (const Link& l : g.links())
+    ax[static_cast<std::size_t>(l.target)] += r.vector[static_cast<std::size_t>(l.source)];
+  double worst = 0.0;
+  for (std::size_t i = 0; i < ax.size(); ++i) {
+    ASSERT_GT(r.vector[i], 0.0);
+    worst = std::max(worst, std::abs(ax[i] - r.root * r.vector[i]) / (r.root * r.vector[i]));
+  }
+  EXPECT_LE(worst, 1e-12);
+}
+
+TEST(PerronRoot, SingleAgentHasRootZero) {
+  const PerronResult r = perron_root(Graph::from_links({"solo"}, std::vector<Link>{}));
+  EXPECT_EQ(r.root, 0.0);
+  ASSERT_EQ(r.vector.size(), 1u);
+  EXPECT_EQ(r.vector[0], 1.0);
+  EXPECT_TRUE(r.converged);
+}
+
+TEST(LeftPerronVector, SolvesTransposedEquationAndIsScaledAgainstRight) {
+  for (std::uint64_t seed = 1; seed <= 20; ++seed) {
+    std::mt19937_64 rng(300 + seed);
+    const int n = std::uniform_int_distribution<int>(3, 150)(rng);
+    const Graph g = random_strong_graph(n, std::uniform_int_distribution<int>(0, 3 * n)(rng), rng);
+    const std::vector<double> w = random_weights(g, rng);
+    const PerronResult right = perron_root(g, w);
+    const PerronResult left = left_perron_vector(g, w, right.vector);
+    ASSERT_TRUE(left.converged);
+    EXPECT_NEAR(left.root, right.root, 1e-11 * right.root);
+    // (y^T A)_j = sum over links j -> i of w y_i, straight from the link list.
+    std::vector<double> ya(static_cast<std::size_t>(n), 0.0);
+    const auto links = g.links();
+    for (std::size_t k = 0; k < links.size(); ++k) {
+      ya[static_cast<std::size_t>(links[k].source)] +=
+          w[k] * left.vector[static_cast<std::size_t>(links[k].target)];
+    }
+    double dot = 0.0;
+    for (std::size_t j = 0; j < ya.size(); ++j) {
+      EXPECT_GT(left.vector[j], 0.0);
+      EXPECT_NEAR(ya[j], right.root * left.vector[j], 1e-11 * right.root * left.vector[j]);
+      dot += left.vector[j] * right.vector[j];
+    }
+    EXPECT_NEAR(dot, 1.0, 1e-13);
+    // The dense oracle's left vector (right eigenvector of A^T), scaled the same way.
+    const Oracle o = dense_oracle(dense(g, w).transpose());
+    const double scale =
+        1.0 / o.vector.dot(Eigen::Map<const Eigen::VectorXd>(right.vector.data(), n));
+    for (int j = 0; j < n; ++j) {
+      EXPECT_NEAR(left.vector[static_cast<std::size_t>(j)], scale * o.vector(j), 1e-8 * scale);
+    }
+  }
+}
+
+TEST(PerronRootErrors, InvalidInputThrowsInputErrorNamingTheValue) {
+  const Graph g = ring(4);
+  auto message = [&](auto&& f) {
+    try {
+      f();
+    } catch (const InputError& e) {
+      return std::string(e.what());
+    }
+    return std::string("no InputError");
+  };
+  EXPECT_NE(message([&] {
+              perron_root(g, std::vector<double>{1, 2, 3});
+            }).find("3"),
+            std::string::npos);
+  const std::string neg = message([&] { perron_root(g, std::vector<double>{1, -2, 1, 1}); });
+  EXPECT_NE(neg.find("-2"), std::string::npos) << neg;
+  // weights[1] is the second CSR entry: row 1 (agent a1) hears a0, i.e. the link a0 -> a1.
+  EXPECT_NE(neg.find("'a0' -> 'a1'"), std::string::npos) << neg;
+  const std::string nan = message([&] { perron_root(g, std::vector<double>{1, 1, NAN, 1}); });
+  EXPECT_NE(nan.find("nan"), std::string::npos) << nan;
+  EXPECT_THROW(perron_root(g, std::vector<double>{1, 1, 1, 0}), InputError);
+  EXPECT_THROW(perron_root(g, std::vector<double>{1, 1, 1, INFINITY}), InputError);
+  // A path is not strongly connected.
+  const Graph path = Graph::from_links(make_ids(3), std::vector<Link>{{0, 1}, {1, 2}});
+  EXPECT_NE(message([&] { perron_root(path); }).find("not strongly connected"), std::string::npos);
+  EXPECT_THROW(left_perron_vector(path, {}, std::vector<double>{1, 1, 1}), InputError);
+  EXPECT_THROW(left_perron_vector(g, {}, std::vector<double>{1, 1, 1}), InputError);
+  EXPECT_THROW(left_perron_vector(g, {}, std::vector<double>{1, 1, 0, 1}), InputError);
+  PerronOptions bad;
+  bad.tolerance = -1;
+  EXPECT_THROW(perron_root(g, {}, bad), InputError);
+  bad.tolerance = 1e-12;
+  bad.max_iterations = 0;
+  EXPECT_THROW(perron_root(g, {}, bad), InputError);
+}
+
+TEST(PerronRoot, NonConvergenceIsAValueNotAnException) {
+  // One power step cannot certify a random graph to 1e-12.
+  std::mt19937_64 rng(9);
+  const Graph g = random_strong_graph(500, 2000, rng);
+  PerronOptions o;
+  o.max_iterations = 1;
+  PerronResult r;
+  ASSERT_NO_THROW(r = perron_root(g, {}, o));
+  EXPECT_FALSE(r.converged);
+  EXPECT_LE(r.lower_bound, r.upper_bound);
+  // The bracket is still a valid certificate.
+  const Oracle oracle = dense_oracle(dense(g, {}));
+  EXPECT_LE(r.lower_bound, oracle.root * (1 + 1e-12));
+  EXPECT_GE(r.upper_bound, oracle.root * (1 - 1e-12));
+}
+
+}  // namespace
+}  // namespace perron

@@ -30,6 +30,10 @@ struct FirstOrderLoop {
   double eigenvalue = 1.0;          // lambda = rho(W)
   std::span<const double> pinning;  // b_i >= 0, size n, or empty for none (leaderless)
   double gain = 1.0;
+  // Dense eigen-decomposition up to this many agents, Spectra above (tests lower it to exercise
+  // the sparse path on small graphs).
+  NodeIndex dense_max_nodes = kDenseSpectrumMaxNodes;
+  int rightmost_count = 6;  // sparse path: how many rightmost non-structural eigenvalues
 };
 
 struct LoopSpectrum {
@@ -39,9 +43,17 @@ struct LoopSpectrum {
   int structural_zero_modes = 0;    // excluded from the abscissa (leaderless: 1; 2nd order: 2)
   double spectral_abscissa = 0.0;   // max Re over non-structural eigenvalues
   double decay_rate = 0.0;          // -spectral_abscissa
-  bool stable = false;              // spectral_abscissa < 0
+  // spectral_abscissa < -1e-10 * scale (scale = infinity norm of the closed-loop matrix), so that
+  // a numerically zero extra mode (e.g. a graph that is not strongly connected) is not "stable".
+  bool stable = false;
+  // Sparse path only: false when Arnoldi did not converge; eigenvalues then holds what did
+  // converge, and stable is false (unknown).
+  bool converged = true;
 };
 
+// Throws InputError on bad input (sizes, non-finite or non-positive weights/lambda/gain, negative
+// pinning) and, for a leaderless loop, when W/lambda - I has no zero eigenvalue (lambda is not
+// the Perron root of W).
 LoopSpectrum analyze_first_order(const FirstOrderLoop& loop);
 
 struct SecondOrderLoop {
@@ -51,6 +63,8 @@ struct SecondOrderLoop {
   double power_gain = 1.0;   // kP (velocity gain; the paper's k1 in eq. Eu)
   double energy_gain = 1.0;  // kE (position gain; the paper's k2 in eq. Eu)
   double time_scale = 1.0;   // T in dE/dt = -(1/T) KP P
+  NodeIndex dense_max_nodes = kDenseSpectrumMaxNodes;  // as in FirstOrderLoop
+  int rightmost_count = 6;                              // as in FirstOrderLoop
 };
 
 struct SecondOrderAnalysis {
@@ -61,9 +75,15 @@ struct SecondOrderAnalysis {
   std::optional<double> min_power_gain;     // sqrt(gain_bound kE / T): the smallest stable kP
 };
 
+// Dense: closed-form roots from the eigenvalues of -L. If -L has a second (numerically) zero
+// eigenvalue (graph not strongly connected) gain_bound is +inf and condition_holds false.
+// Sparse: Arnoldi on the 2n x 2n operator with the structural double 0 deflated (reported as two
+// exact zeros); it does not converge when the rightmost roots crowd near -kE/(T kP) (large kP),
+// and then says so (converged = false, stable = false).
 SecondOrderAnalysis analyze_second_order(const SecondOrderLoop& loop);
 
 // The bound alone, from the eigenvalues mu of -(I - W/lambda) (zero eigenvalues ignored).
+// A non-zero mu with Re(mu) >= 0 (no gain can stabilise it) gives +inf.
 double second_order_gain_bound(std::span<const std::complex<double>> laplacian_eigenvalues);
 
 // Gain recommendation for the second-order loop: for a given kE, the kP that maximises the
@@ -75,6 +95,9 @@ struct GainRecommendation {
   double decay_rate = 0.0;
   double min_power_gain = 0.0;
 };
+// If the bound is 0 (all mu real) the lower end is min(1e-3, 1e-3 max_power_gain). Throws
+// InputError when n > loop.dense_max_nodes, when margin < 0 or max_power_gain <= 0, when the lower
+// end exceeds max_power_gain, or when -L has a repeated zero eigenvalue.
 GainRecommendation recommend_power_gain(const SecondOrderLoop& loop, double margin = 0.2,
                                         double max_power_gain = 100.0);
 

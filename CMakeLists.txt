@@ -47,6 +47,13 @@ if(PERRON_DEV_MODULES)
 else()
   file(GLOB PERRON_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/src/*.cc)
 endif()
+# The paper's case is compiled into the library so that `perron simulate` runs it with no file.
+file(READ ${CMAKE_CURRENT_SOURCE_DIR}/examples/paper_case.toml PERRON_PAPER_CASE)
+configure_file(src/paper_case.cc.in ${CMAKE_CURRENT_BINARY_DIR}/generated/paper_case.cc @ONLY)
+set_property(DIRECTORY APPEND PROPERTY CMAKE_CONFIGURE_DEPENDS examples/paper_case.toml)
+if(NOT PERRON_DEV_MODULES)
+  list(APPEND PERRON_SOURCES ${CMAKE_CURRENT_BINARY_DIR}/generated/paper_case.cc)
+endif()
 add_library(perron ${PERRON_SOURCES})
 add_library(perron::perron ALIAS perron)
 target_include_directories(perron PUBLIC

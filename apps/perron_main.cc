@@ -1,1 +1,334 @@
-int main() { return 0; }
+// perron — command-line front end. The contract (subcommands, options, JSON shapes, exit codes)
+// is documented in the README and used by scripts and tests; keep it stable.
+//   exit 0: success; 1: numerical or run-time failure; 2: bad input or usage.
+//   errors: one line on stderr, "perron: error: FILE:LINE: message".
+#include <fmt/core.h>
+#include <unistd.h>
+
+#include <CLI/CLI.hpp>
+#include <cstdio>
+#include <filesystem>
+#include <iostream>
+#include <nlohmann/json.hpp>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "perron/atomic_file.hpp"
+#include "perron/connectivity.hpp"
+#include "perron/error.hpp"
+#include "perron/graph_io.hpp"
+#include "perron/perron_root.hpp"
+#include "perron/plotting.hpp"
+#include "perron/report.hpp"
+#include "perron/scenario.hpp"
+#include "perron/simulator.hpp"
+#include "perron/stability.hpp"
+#include "perron/weights.hpp"
+
+namespace {
+
+using nlohmann::json;
+namespace fs = std::filesystem;
+
+constexpr int kExitRuntime = 1;
+constexpr int kExitInput = 2;
+
+// A failure that is not bad input: exit 1.
+struct RuntimeFailure : std::runtime_error {
+  using std::runtime_error::runtime_error;
+};
+
+json finite_or_null(double v) { return std::isfinite(v) ? json(v) : json(); }
+
+json complex_list(const std::vector<std::complex<double>>& values) {
+  json a = json::array();
+  for (const auto& z : values) a.push_back({finite_or_null(z.real()), finite_or_null(z.imag())});
+  return a;
+}
+
+json first_order_json(const perron::LoopSpectrum& s) {
+  return {{"decay_rate", finite_or_null(s.decay_rate)},
+          {"spectral_abscissa", finite_or_null(s.spectral_abscissa)},
+          {"stable", s.stable},
+          {"spectrum_complete", s.complete},
+          {"structural_zero_modes", s.structural_zero_modes}};
+}
+
+json second_order_json(const perron::SecondOrderAnalysis& a) {
+  json j = first_order_json(a.closed_loop);
+  j["gain_bound"] = a.gain_bound ? json(*a.gain_bound) : json();
+  j["gain_ratio"] = finite_or_null(a.gain_ratio);
+  j["condition_holds"] = a.condition_holds ? json(*a.condition_holds) : json();
+  j["min_power_gain"] = a.min_power_gain ? json(*a.min_power_gain) : json();
+  return j;
+}
+
+// Refusal text for unstable gains (used by simulate and analyze).
+std::optional<std::string> instability(const perron::ModelStability& st, const perron::ControlGains& g) {
+  if (!st.voltage.stable) return fmt::format("voltage loop is not stable (spectral abscissa {})", st.voltage.spectral_abscissa);
+  if (!st.reactive.stable) return fmt::format("reactive-power loop is not stable (spectral abscissa {})", st.reactive.spectral_abscissa);
+  if (st.soc.condition_holds && !*st.soc.condition_holds) {
+    return fmt::format(
+        "SoC/active-power loop is unstable: k_power^2 * time_scale / k_energy = {:.6g} does not exceed the gain bound {:.6g}; "
+        "use k_power > {:.6g} (for k_energy = {:g}, time_scale = {:g}) or pass --allow-unstable",
+        st.soc.gain_ratio, *st.soc.gain_bound, *st.soc.min_power_gain, g.k_energy, g.time_scale);
+  }
+  if (!st.soc.closed_loop.stable) return fmt::format("SoC/active-power loop is not stable (spectral abscissa {})", st.soc.closed_loop.spectral_abscissa);
+  return std::nullopt;
+}
+
+void write_stdout(const std::string& text) {
+  std::fwrite(text.data(), 1, text.size(), stdout);
+  std::fflush(stdout);
+}
+
+// ---------------------------------------------------------------------------------------------
+struct SimulateArgs {
+  std::string scenario;
+  std::string out = "perron-out";
+  bool no_plots = false;
+  bool allow_unstable = false;
+  bool quiet = false;
+};
+
+int run_simulate(const SimulateArgs& args) {
+  const perron::Scenario scenario = args.scenario.empty()
+                                        ? perron::parse_scenario(perron::paper_case_toml(), "paper_case.toml (built in)")
+                                        : perron::load_scenario(args.scenario);
+  const perron::ClosedLoopModel model = perron::scenario_model(scenario);
+  const perron::ModelStability stability = perron::analyze_model(model);
+  if (auto why = instability(stability, scenario.gains)) {
+    if (!args.allow_unstable) throw perron::InputError(*why, scenario.file);
+    if (!args.quiet) std::cerr << "perron: warning: " << *why << " — simulating anyway (--allow-unstable)\n";
+  }
+  const perron::SimulationResult result =
+      perron::simulate(model, perron::initial_state(scenario, model), perron::scenario_options(scenario, model));
+
+  const fs::path out(args.out);
+  std::error_code ec;
+  fs::create_directories(out, ec);
+  if (ec) throw perron::InputError("cannot create output directory: " + ec.message(), out.string());
+  perron::write_file_atomic(out / "timeseries.csv", perron::timeseries_csv(model, result));
+  perron::write_file_atomic(out / "summary.json", perron::summary_json(scenario, model, result, stability));
+
+  if (result.soc_out_of_range && !args.quiet) {
+    const auto& x = *result.soc_out_of_range;
+    std::cerr << fmt::format("perron: warning: SoC of agent {} left [0, 1] at t = {:g} s (E = {:.6g}); "
+                             "the linear model has no SoC limits\n",
+                             model.graph.id(x.agent), x.time, x.value);
+  }
+  if (!result.completed) {
+    std::cerr << "perron: error: " << scenario.file << ": simulation stopped: " << result.failure << "\n";
+    return kExitRuntime;
+  }
+  if (!args.no_plots) {
+    const perron::PlotOutcome plot = perron::plot_results(out);
+    if (!plot.ok) {
+      std::cerr << "perron: error: " << plot.message << "\n";
+      return kExitRuntime;
+    }
+  }
+  if (!args.quiet) {
+    std::cerr << fmt::format(
+        "perron: {} — {} agents, {:g} s simulated ({} steps): voltage error {:.3g}, Q spread {:.3g}, "
+        "SoC spread {:.3g}, P spread {:.3g}; wrote {}\n",
+        scenario.name, model.num_agents(), result.end_time, result.steps, result.voltage.final_error,
+        result.reactive.final_error, result.soc.final_error, result.active.final_error, out.string());
+  }
+  return 0;
+}
+
+// ---------------------------------------------------------------------------------------------
+struct WeightsArgs {
+  std::string graph, target, method = "min-norm", format = "json";
+  std::optional<double> eigenvalue;
+};
+
+int run_weights(const WeightsArgs& args) {
+  const perron::Graph graph = perron::read_graph(args.graph);
+  perron::require_strongly_connected(graph, args.graph);
+  const std::vector<double> target = perron::read_node_values(args.target, graph);
+  const perron::PerronResult rho = perron::perron_root(graph);
+  const double lambda = args.eigenvalue.value_or(rho.root);
+  const auto method = args.method == "pinv" ? perron::WeightMethod::kPinv : perron::WeightMethod::kMinNorm;
+  perron::WeightDesign design;
+  try {
+    design = perron::design_weights(graph, target, lambda, method);
+  } catch (const perron::InputError& e) {
+    throw perron::InputError(e.what(), e.file().empty() ? args.graph : e.file(), e.line());
+  }
+  const auto links = graph.links();
+  if (args.format == "csv") {
+    std::string out = "source,target,weight\n";
+    for (std::size_t k = 0; k < links.size(); ++k) {
+      out += fmt::format("{},{},{}\n", graph.id(links[k].source), graph.id(links[k].target), design.weights[k]);
+    }
+    write_stdout(out);
+    return 0;
+  }
+  json w = json::array();
+  for (std::size_t k = 0; k < links.size(); ++k) {
+    w.push_back({{"source", graph.id(links[k].source)}, {"target", graph.id(links[k].target)}, {"weight", design.weights[k]}});
+  }
+  const auto& c = design.certificate;
+  json j = {{"nodes", graph.ids()},
+            {"spectral_radius", rho.root},
+            {"eigenvalue", lambda},
+            {"method", args.method},
+            {"weights", w},
+            {"certificate",
+             {{"max_residual", c.max_residual},
+              {"min_weight", c.min_weight},
+              {"perron_root", c.perron_root},
+              {"perron_bounds", {c.perron_lower, c.perron_upper}},
+              {"left_vector", c.left_vector}}}};
+  write_stdout(j.dump(2) + "\n");
+  return 0;
+}
+
+int run_centrality(const std::string& graph_file) {
+  const perron::Graph graph = perron::read_graph(graph_file);
+  perron::require_strongly_connected(graph, graph_file);
+  const perron::PerronResult r = perron::perron_root(graph);
+  if (!r.converged) {
+    std::cerr << fmt::format("perron: error: {}: Perron iteration did not converge (bounds [{}, {}])\n", graph_file,
+                             r.lower_bound, r.upper_bound);
+    return kExitRuntime;
+  }
+  json j = {{"nodes", graph.ids()},           {"spectral_radius", r.root},
+            {"bounds", {r.lower_bound, r.upper_bound}}, {"vector", r.vector},
+            {"primitive", r.primitive},       {"period", perron::graph_period(graph)},
+            {"iterations", r.iterations}};
+  write_stdout(j.dump(2) + "\n");
+  return 0;
+}
+
+// ---------------------------------------------------------------------------------------------
+struct AnalyzeArgs {
+  std::string scenario, graph, target;
+  std::optional<double> kP, kE;
+  double time_scale = 1.0, k_first_order = 1.0;
+};
+
+int run_analyze(const AnalyzeArgs& args) {
+  json j;
+  if (!args.scenario.empty()) {
+    if (!args.graph.empty() || !args.target.empty()) {
+      throw perron::InputError("give either SCENARIO.toml or --graph/--target, not both");
+    }
+    const perron::Scenario scenario = perron::load_scenario(args.scenario);
+    const perron::ClosedLoopModel model = perron::scenario_model(scenario);
+    const perron::ModelStability st = perron::analyze_model(model);
+    j["scenario"] = scenario.name;
+    j["nodes"] = model.graph.ids();
+    j["spectral_radius"] = model.spectral_radius;
+    j["voltage"] = first_order_json(st.voltage);
+    j["reactive_power"] = first_order_json(st.reactive);
+    j["soc"] = second_order_json(st.soc);
+    j["stable"] = st.all_stable();
+    if (st.soc.gain_bound) {
+      perron::SecondOrderLoop loop{&model.graph, model.power_design.weights, model.power_design.eigenvalue,
+                                   scenario.gains.k_power, scenario.gains.k_energy, scenario.gains.time_scale};
+      const auto rec = perron::recommend_power_gain(loop);
+      j["soc"]["recommended"] = {{"k_power", rec.power_gain}, {"k_energy", rec.energy_gain}, {"decay_rate", rec.decay_rate}};
+    }
+  } else {
+    if (args.graph.empty() || args.target.empty()) {
+      throw perron::InputError("analyze needs SCENARIO.toml or both --graph and --target");
+    }
+    const perron::Graph graph = perron::read_graph(args.graph);
+    perron::require_strongly_connected(graph, args.graph);
+    const std::vector<double> target = perron::read_node_values(args.target, graph);
+    const perron::PerronResult rho = perron::perron_root(graph);
+    const perron::WeightDesign d = perron::design_weights(graph, target, rho.root);
+    j["nodes"] = graph.ids();
+    j["spectral_radius"] = rho.root;
+    const perron::LoopSpectrum leaderless = perron::analyze_first_order({&graph, d.weights, d.eigenvalue, {}, args.k_first_order});
+    j["leaderless"] = first_order_json(leaderless);
+    // Pinned first-order loop with the first node as the leader (b = 1), as in the paper's case.
+    std::vector<double> pinning(static_cast<std::size_t>(graph.num_nodes()), 0.0);
+    pinning[0] = 1.0;
+    j["pinned"] = first_order_json(perron::analyze_first_order({&graph, d.weights, d.eigenvalue, pinning, args.k_first_order}));
+    j["pinned"]["leader"] = graph.id(0);
+    perron::SecondOrderLoop loop{&graph, d.weights, d.eigenvalue, args.kP.value_or(1.0), args.kE.value_or(1.0), args.time_scale};
+    const perron::SecondOrderAnalysis so = perron::analyze_second_order(loop);
+    j["second_order"] = second_order_json(so);
+    j["second_order"]["k_power"] = loop.power_gain;
+    j["second_order"]["k_energy"] = loop.energy_gain;
+    j["second_order"]["time_scale"] = loop.time_scale;
+  }
+  write_stdout(j.dump(2) + "\n");
+  return 0;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  CLI::App app{
+      "perron: distributed multiconsensus control of battery energy storage fleets.\n"
+      "Designs communication weights with a prescribed Perron (eigenvector-centrality) vector,\n"
+      "analyses the closed loops and simulates the voltage, reactive-power and SoC controllers."};
+  app.require_subcommand(1);
+  app.set_version_flag("--version", "perron 0.1.0");
+
+  SimulateArgs sim;
+  auto* simulate = app.add_subcommand("simulate", "Simulate a scenario (default: the paper's built-in case)");
+  simulate->add_option("scenario", sim.scenario, "Scenario TOML file (omit for the paper's case)");
+  simulate->add_option("--out", sim.out, "Output directory (timeseries.csv, summary.json, figures/)")->capture_default_str();
+  simulate->add_flag("--no-plots", sim.no_plots, "Do not draw figures");
+  simulate->add_flag("--allow-unstable", sim.allow_unstable, "Simulate even when the gains make a loop unstable");
+  simulate->add_flag("--quiet", sim.quiet, "No progress or summary line on stderr");
+
+  WeightsArgs wa;
+  auto* weights = app.add_subcommand("weights", "Design link weights with a prescribed Perron vector (Lemma 1)");
+  weights->add_option("--graph", wa.graph, "Edge list CSV (source,target) or Matrix Market .mtx")->required();
+  weights->add_option("--target", wa.target, "Target vector CSV (node,value), values > 0")->required();
+  weights->add_option("--eigenvalue", wa.eigenvalue, "Eigenvalue lambda > 0 (default: rho(Z))");
+  weights->add_option("--method", wa.method, "min-norm (closed form, O(m)) or pinv (dense oracle, small graphs)")
+      ->check(CLI::IsMember({"min-norm", "pinv"}))
+      ->capture_default_str();
+  weights->add_option("--format", wa.format, "json or csv (source,target,weight)")
+      ->check(CLI::IsMember({"json", "csv"}))
+      ->capture_default_str();
+
+  std::string centrality_graph;
+  auto* centrality = app.add_subcommand("centrality", "Perron root and vector (eigenvector centrality) of a graph");
+  centrality->add_option("--graph", centrality_graph, "Edge list CSV (source,target) or Matrix Market .mtx")->required();
+
+  AnalyzeArgs an;
+  auto* analyze = app.add_subcommand("analyze", "Spectra, decay rates and the second-order gain condition");
+  analyze->add_option("scenario", an.scenario, "Scenario TOML file");
+  analyze->add_option("--graph", an.graph, "Edge list CSV (with --target)");
+  analyze->add_option("--target", an.target, "Target vector CSV: the Perron vector of every loop analysed");
+  analyze->add_option("--kP", an.kP, "Power (velocity) gain of the second-order loop (default 1)");
+  analyze->add_option("--kE", an.kE, "Energy (position) gain of the second-order loop (default 1)");
+  analyze->add_option("--time-scale", an.time_scale, "Time scale T of dE/dt = -(1/T) KP P (default 1)");
+  analyze->add_option("--gain", an.k_first_order, "Gain of the first-order loops (default 1)");
+
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::CallForHelp& e) {
+    return app.exit(e);
+  } catch (const CLI::CallForAllHelp& e) {
+    return app.exit(e);
+  } catch (const CLI::CallForVersion& e) {
+    return app.exit(e);
+  } catch (const CLI::ParseError& e) {
+    std::cerr << "perron: error: " << e.what() << " (see perron --help)\n";
+    return kExitInput;
+  }
+  try {
+    if (*simulate) return run_simulate(sim);
+    if (*weights) return run_weights(wa);
+    if (*centrality) return run_centrality(centrality_graph);
+    if (*analyze) return run_analyze(an);
+  } catch (const perron::InputError& e) {
+    std::cerr << "perron: error: " << e.located() << "\n";
+    return kExitInput;
+  } catch (const std::exception& e) {
+    std::cerr << "perron: error: " << e.what() << "\n";
+    return kExitRuntime;
+  }
+  return kExitInput;
+}

@@ -23,3 +23,12 @@ if(TARGET perron_cli)
   add_dependencies(perron_tests perron_cli)
 endif()
 gtest_discover_tests(perron_tests DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 300)
+
+# The plotting module's own tests run under Debian's interpreter (the one with matplotlib).
+find_program(PERRON_TEST_PYTHON NAMES python3 PATHS /usr/bin NO_DEFAULT_PATH)
+if(PERRON_TEST_PYTHON)
+  add_test(NAME plot_module COMMAND ${PERRON_TEST_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/plot_test.py)
+  set_tests_properties(plot_module PROPERTIES TIMEOUT 300)
+  add_test(NAME errata_check COMMAND ${PERRON_TEST_PYTHON} ${PROJECT_SOURCE_DIR}/docs/errata_check.py)
+  set_tests_properties(errata_check PROPERTIES TIMEOUT 120)
+endif()

@@ -1,0 +1,107 @@
+#pragma once
+// The per-agent secondary control law, written once. The vectorised simulator, any agent-level
+// simulator and any networked runtime evaluate exactly these functions (see closed_loop.hpp).
+//
+// Agent i's physical state is (Vn_i, Q_i, E_i, P_i); its output voltage is derived through the
+// primary Q-V droop:  V_i = Vn_i - KQ_i Q_i.  The secondary loops (corrected forms of the
+// paper's eqs. Vu, Q and Eu; see docs/theory.md):
+//   uQ_i = kQ ( (1/lQ) sum_j wQ_ij Q_j  - Q_i )
+//   uV_i = kV ( (1/lV) sum_j wV_ij V_j  - V_i  + b_i (kappa_i Vr_i - V_i) )   (pinning sign fixed)
+//   dQ_i/dt = uQ_i,   dVn_i/dt = uV_i + KQ_i uQ_i      (hence dV_i/dt = uV_i)
+//   Ed_i = (E0 - E_i) / KP_i                             (common reference E0, not E_i(0))
+//   dE_i/dt = -(1/T) KP_i P_i                            (KP is an inverse capacity)
+//   dP_i/dt = kP ( (1/lP) sum_j wP_ij P_j - P_i ) + kE ( (1/lP) sum_j wP_ij Ed_j - Ed_i )
+// where lV, lQ, lP are the eigenvalues the weights were designed for (= rho(W), the paper's
+// rho for the default design; the paper omits it in eq. Eu).
+#include <span>
+
+namespace perron {
+
+// What one agent knows about itself. Never transmitted.
+struct AgentParameters {
+  double kappa = 1.0;         // preset voltage ratio: target V_i = kappa_i Vr_i
+  double droop_q = 0.0;       // KQ_i, Q-V droop coefficient
+  double inv_capacity = 1.0;  // KP_i, P droop coefficient / inverse capacity
+  double pinning_gain = 0.0;  // b_i > 0 for a leader (receives Vr), 0 otherwise
+  double reference = 1.0;     // Vr_i, the voltage reference a leader receives
+};
+
+// Gains shared by all agents.
+struct ControlGains {
+  double k_voltage = 1.0;    // kV (the paper's k1 in eq. Vu)
+  double k_reactive = 1.0;   // kQ (k1 in eq. Q)
+  double k_power = 1.0;      // kP, power (velocity) gain (the paper's k1 in eq. Eu)
+  double k_energy = 1.0;     // kE, energy (position) gain (the paper's k2 in eq. Eu)
+  double time_scale = 1.0;   // T in dE/dt = -(1/T) KP P
+  double soc_reference = 1.0;  // E0, common to all agents
+};
+
+struct AgentState {
+  double vn = 1.0;  // Vn_i, no-load voltage set point
+  double q = 0.0;   // Q_i
+  double e = 0.5;   // E_i, state of charge
+  double p = 0.0;   // P_i
+};
+
+struct AgentDerivative {
+  double vn = 0.0, q = 0.0, e = 0.0, p = 0.0;
+};
+
+// What agent j sends to its out-neighbours each time.
+struct AgentMessage {
+  double v = 0.0;   // V_j
+  double q = 0.0;   // Q_j
+  double p = 0.0;   // P_j
+  double ed = 0.0;  // Ed_j = (E0 - E_j) / KP_j
+};
+
+// The receiving side's weighted neighbour averages, (1/l) sum_j w_ij m_j, one per loop.
+struct NeighbourAverages {
+  double v = 0.0, q = 0.0, p = 0.0, ed = 0.0;
+};
+
+inline double output_voltage(const AgentParameters& a, const AgentState& s) {
+  return s.vn - a.droop_q * s.q;
+}
+
+inline double energy_deviation(const AgentParameters& a, const ControlGains& g,
+                               const AgentState& s) {
+  return (g.soc_reference - s.e) / a.inv_capacity;
+}
+
+inline AgentMessage make_message(const AgentParameters& a, const ControlGains& g,
+                                 const AgentState& s) {
+  return {output_voltage(a, s), s.q, s.p, energy_deviation(a, g, s)};
+}
+
+inline AgentDerivative agent_derivative(const AgentParameters& a, const ControlGains& g,
+                                        const AgentState& s, const NeighbourAverages& avg) {
+  const double v = output_voltage(a, s);
+  const double ed = energy_deviation(a, g, s);
+  const double u_q = g.k_reactive * (avg.q - s.q);
+  const double u_v = g.k_voltage * (avg.v - v + a.pinning_gain * (a.kappa * a.reference - v));
+  AgentDerivative d;
+  d.q = u_q;
+  d.vn = u_v + a.droop_q * u_q;
+  d.e = -a.inv_capacity * s.p / g.time_scale;
+  d.p = g.k_power * (avg.p - s.p) + g.k_energy * (avg.ed - ed);
+  return d;
+}
+
+// Agent-level accumulation of received messages: avg = sum_k (w_k / l) m_k per loop.
+// `scaled_weights_*[k]` are w_k / l for the k-th received message.
+inline NeighbourAverages accumulate_messages(std::span<const AgentMessage> received,
+                                             std::span<const double> scaled_weights_v,
+                                             std::span<const double> scaled_weights_q,
+                                             std::span<const double> scaled_weights_p) {
+  NeighbourAverages avg;
+  for (std::size_t k = 0; k < received.size(); ++k) {
+    avg.v += scaled_weights_v[k] * received[k].v;
+    avg.q += scaled_weights_q[k] * received[k].q;
+    avg.p += scaled_weights_p[k] * received[k].p;
+    avg.ed += scaled_weights_p[k] * received[k].ed;
+  }
+  return avg;
+}
+
+}  // namespace perron

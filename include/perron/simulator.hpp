@@ -1,0 +1,84 @@
+#pragma once
+// Closed-loop simulation: SUNDIALS ARKODE (ERKStep, explicit adaptive Runge-Kutta) on the
+// sparse right-hand side of closed_loop.hpp, integrated segment by segment between events,
+// sampled on a fixed output grid. Objectives are computed online for every agent, so large
+// runs need only record a few traces.
+#include <optional>
+#include <span>
+#include <string>
+#include <vector>
+
+#include "perron/closed_loop.hpp"
+#include "perron/scenario.hpp"
+
+namespace perron {
+
+struct Event {
+  double time = 0.0;
+  EventKind kind = EventKind::kLoad;
+  NodeIndex agent = -1;  // -1: every leader (reference events)
+  double dP = 0.0, dQ = 0.0, value = 0.0;
+};
+
+struct SimulationOptions {
+  double duration = 10.0;
+  double output_interval = 0.01;
+  double settling_tolerance = 1e-3;
+  SolverOptions solver;
+  std::vector<Event> events;        // any order; applied in time order
+  std::vector<NodeIndex> record;    // agents whose traces are kept; empty: all
+  // Divergence guard for --allow-unstable runs: stop when any |x| exceeds this.
+  double divergence_limit = 1e6;
+  void validate(NodeIndex num_agents) const;
+};
+
+// The objective of one loop, tracked online on the output grid.
+struct ObjectiveSummary {
+  std::vector<double> final_values;     // per agent, at the end
+  double final_error = 0.0;             // the objective's measure at the end
+  std::optional<double> settling_time;  // first grid time after the last event from which the
+                                        // measure stays <= settling tolerance; empty if never
+};
+
+struct SocExcursion {
+  NodeIndex agent = -1;
+  double time = 0.0;
+  double value = 0.0;
+};
+
+struct SimulationResult {
+  // Traces of the recorded agents on the output grid: values[row][col], columns ordered
+  // V(recorded..), Q(..), Vn(..), E(..), P(..).
+  std::vector<double> times;
+  std::vector<NodeIndex> recorded;
+  std::vector<std::vector<double>> rows;
+  std::vector<double> voltage_target;  // V* per agent
+  ObjectiveSummary voltage;            // measure: max_i |V_i - V*_i|
+  ObjectiveSummary reactive;           // final_values Q; measure: max_ij |KQ_i Q_i - KQ_j Q_j|
+  ObjectiveSummary soc;                // final_values E; measure: max_ij |E_i - E_j|
+  ObjectiveSummary active;             // final_values P; measure: max_ij |KP_i P_i - KP_j P_j|
+  std::optional<SocExcursion> soc_out_of_range;  // first sample with E outside [0, 1]
+  bool completed = false;              // reached the end of the horizon
+  bool diverged = false;
+  std::string failure;                 // why not completed (solver flag, divergence)
+  double end_time = 0.0;
+  long steps = 0, rhs_evaluations = 0;
+};
+
+// Runs the simulation from x0 (size model.state_size()). Numerical failure and divergence are
+// reported in the result, never thrown; input errors throw InputError.
+SimulationResult simulate(const ClosedLoopModel& model, std::span<const double> x0,
+                          const SimulationOptions& options);
+
+// The measures used for the objectives, at one state.
+struct ObjectiveMeasures {
+  double voltage_error, reactive_spread, soc_spread, active_spread;
+};
+ObjectiveMeasures measure_objectives(const ClosedLoopModel& model, std::span<const double> x,
+                                     std::span<const double> voltage_target);
+
+// Applies one event to the state (the primary droop picks up the load instantly:
+// P += dP, Q += dQ, Vn unchanged so V = Vn - KQ Q drops by KQ dQ) or to the model's references.
+void apply_load_event(const ClosedLoopModel& model, const Event& event, std::span<double> x);
+
+}  // namespace perron

@@ -1,0 +1,170 @@
+#include "perron/report.hpp"
+
+#include <charconv>
+#include <cmath>
+#include <nlohmann/json.hpp>
+
+#include "perron/error.hpp"
+
+namespace perron {
+
+namespace {
+
+void append_number(std::string& out, double v) {
+  char buf[32];
+  auto [end, ec] = std::to_chars(buf, buf + sizeof buf, v);
+  out.append(buf, end);
+}
+
+nlohmann::json number_or_null(double v) { return std::isfinite(v) ? nlohmann::json(v) : nlohmann::json(); }
+
+nlohmann::json values(std::span<const double> v) {
+  nlohmann::json a = nlohmann::json::array();
+  for (double x : v) a.push_back(number_or_null(x));
+  return a;
+}
+
+nlohmann::json optional_number(const std::optional<double>& v) {
+  return v && std::isfinite(*v) ? nlohmann::json(*v) : nlohmann::json();
+}
+
+nlohmann::json objective(const ObjectiveSummary& o, const char* measure_name) {
+  nlohmann::json j;
+  j["final"] = values(o.final_values);
+  j[measure_name] = number_or_null(o.final_error);
+  j["settling_time"] = optional_number(o.settling_time);
+  return j;
+}
+
+}  // namespace
+
+ModelStability analyze_model(const ClosedLoopModel& m) {
+  ModelStability s;
+  std::vector<double> pinning(m.agents.size());
+  for (std::size_t i = 0; i < pinning.size(); ++i) pinning[i] = m.agents[i].pinning_gain;
+  s.voltage = analyze_first_order({&m.graph, m.voltage_design.weights, m.voltage_design.eigenvalue,
+                                   pinning, m.gains.k_voltage});
+  s.reactive = analyze_first_order({&m.graph, m.reactive_design.weights,
+                                    m.reactive_design.eigenvalue, {}, m.gains.k_reactive});
+  SecondOrderLoop soc;
+  soc.graph = &m.graph;
+  soc.weights = m.power_design.weights;
+  soc.eigenvalue = m.power_design.eigenvalue;
+  soc.power_gain = m.gains.k_power;
+  soc.energy_gain = m.gains.k_energy;
+  soc.time_scale = m.gains.time_scale;
+  s.soc = analyze_second_order(soc);
+  return s;
+}
+
+std::string timeseries_csv(const ClosedLoopModel& model, const SimulationResult& result) {
+  std::string out = "time";
+  for (const char* q : {"V", "Q", "Vn", "E", "P"}) {
+    for (NodeIndex i : result.recorded) out += std::string(",") + q + "[" + model.graph.id(i) + "]";
+  }
+  out += '\n';
+  out.reserve(out.size() + result.rows.size() * (1 + 5 * result.recorded.size()) * 22);
+  for (std::size_t r = 0; r < result.rows.size(); ++r) {
+    append_number(out, result.times[r]);
+    for (double v : result.rows[r]) {
+      out += ',';
+      append_number(out, v);
+    }
+    out += '\n';
+  }
+  return out;
+}
+
+std::string summary_json(const Scenario& scenario, const ClosedLoopModel& model,
+                         const SimulationResult& result, const ModelStability& st) {
+  using nlohmann::json;
+  json j;
+  j["scenario"] = scenario.name;
+  j["agents"] = model.graph.ids();
+  j["reference_voltage"] = scenario.reference_voltage;
+  j["spectral_radius"] = model.spectral_radius;
+  j["eigenvalue"] = model.voltage_design.eigenvalue;
+  json events = json::array();
+  for (const auto& e : scenario.events) {
+    events.push_back({{"time", e.time},
+                      {"kind", e.kind == EventKind::kLoad ? "load" : "reference"},
+                      {"agent", e.agent ? json(*e.agent) : json()}});
+  }
+  j["events"] = events;
+  j["settling_tolerance"] = scenario.settling_tolerance;
+  json v = objective(result.voltage, "max_abs_error");
+  v["target"] = values(result.voltage_target);
+  j["voltage"] = v;
+  j["reactive_power"] = objective(result.reactive, "sharing_spread");
+  j["soc"] = objective(result.soc, "balance_spread");
+  j["active_power"] = objective(result.active, "sharing_spread");
+  j["soc_within_limits"] = !result.soc_out_of_range.has_value();
+  if (result.soc_out_of_range) {
+    const auto& x = *result.soc_out_of_range;
+    j["soc_out_of_range"] = {{"agent", model.graph.id(x.agent)}, {"time", x.time}, {"value", number_or_null(x.value)}};
+  }
+  json s;
+  s["voltage_decay_rate"] = number_or_null(st.voltage.decay_rate);
+  s["reactive_decay_rate"] = number_or_null(st.reactive.decay_rate);
+  s["soc_decay_rate"] = number_or_null(st.soc.closed_loop.decay_rate);
+  s["gain_bound"] = optional_number(st.soc.gain_bound);
+  s["gain_ratio"] = number_or_null(st.soc.gain_ratio);
+  s["min_power_gain"] = optional_number(st.soc.min_power_gain);
+  s["gain_condition_holds"] = st.soc.condition_holds ? json(*st.soc.condition_holds) : json();
+  s["spectrum_complete"] = st.voltage.complete && st.reactive.complete && st.soc.closed_loop.complete;
+  j["stability"] = s;
+  j["run"] = {{"completed", result.completed},
+              {"diverged", result.diverged},
+              {"failure", result.failure},
+              {"end_time", result.end_time},
+              {"steps", result.steps},
+              {"rhs_evaluations", result.rhs_evaluations},
+              {"solver", scenario.solver.method},
+              {"rtol", scenario.solver.rtol},
+              {"atol", scenario.solver.atol}};
+  return j.dump(2) + "\n";
+}
+
+std::vector<double> initial_state(const Scenario& scenario, const ClosedLoopModel& model) {
+  std::vector<AgentState> states(scenario.agents.size());
+  for (std::size_t i = 0; i < states.size(); ++i) {
+    const AgentSpec& a = scenario.agents[i];
+    states[i] = {a.v0 + model.agents[i].droop_q * a.q0, a.q0, a.soc0, a.p0};
+  }
+  return pack_state(states);
+}
+
+ClosedLoopModel scenario_model(const Scenario& scenario) {
+  std::vector<AgentParameters> params;
+  params.reserve(scenario.agents.size());
+  for (const auto& a : scenario.agents) params.push_back(a.parameters);
+  try {
+    return build_closed_loop(scenario_graph(scenario), std::move(params), scenario.gains,
+                             scenario.eigenvalue);
+  } catch (const InputError& e) {
+    if (!e.file().empty()) throw;
+    throw InputError(e.what(), scenario.file);
+  }
+}
+
+SimulationOptions scenario_options(const Scenario& scenario, const ClosedLoopModel& model) {
+  SimulationOptions o;
+  o.duration = scenario.duration;
+  o.output_interval = scenario.output_interval;
+  o.settling_tolerance = scenario.settling_tolerance;
+  o.solver = scenario.solver;
+  for (const auto& e : scenario.events) {
+    Event ev;
+    ev.time = e.time;
+    ev.kind = e.kind;
+    ev.agent = e.agent ? *model.graph.find(*e.agent) : -1;
+    ev.dP = e.dP;
+    ev.dQ = e.dQ;
+    ev.value = e.value;
+    o.events.push_back(ev);
+  }
+  for (const auto& id : scenario.record) o.record.push_back(*model.graph.find(id));
+  return o;
+}
+
+}  // namespace perron

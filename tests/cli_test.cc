@@ -1,0 +1,258 @@
+// The command-line contract: outputs, JSON shapes, exit codes and one-line errors.
+#include <gtest/gtest.h>
+#include <unistd.h>
+
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
+#include <nlohmann/json.hpp>
+#include <sstream>
+#include <string>
+
+#include "perron/atomic_file.hpp"
+
+namespace {
+
+namespace fs = std::filesystem;
+using nlohmann::json;
+
+struct CliRun {
+  int code = -1;
+  std::string out, err;
+};
+
+class Cli : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    dir_ = fs::temp_directory_path() /
+           ("perron-cli-" + std::to_string(::getpid()) + "-" +
+            ::testing::UnitTest::GetInstance()->current_test_info()->name());
+    fs::remove_all(dir_);
+    fs::create_directories(dir_);
+  }
+  void TearDown() override { fs::remove_all(dir_); }
+
+  std::string file(const std::string& name, const std::string& contents) {
+    const fs::path p = dir_ / name;
+    std::ofstream(p) << contents;
+    return p.string();
+  }
+
+  CliRun perron(const std::string& args) {
+    const std::string out = (dir_ / "stdout.txt").string(), err = (dir_ / "stderr.txt").string();
+    const std::string cmd = std::string(PERRON_CLI) + " " + args + " >" + out + " 2>" + err;
+    const int status = std::system(cmd.c_str());
+    CliRun r;
+    r.code = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
+    r.out = perron::read_file(out);
+    r.err = perron::read_file(err);
+    return r;
+  }
+
+  // Bad input: exit 2 and exactly one line "perron: error: <prefix>...".
+  void expect_input_error(const CliRun& r, const std::string& prefix,
+                          const std::string& fragment = "") {
+    EXPECT_EQ(r.code, 2) << r.err;
+    EXPECT_EQ(r.err.rfind("perron: error: " + prefix, 0), 0u) << r.err;
+    EXPECT_EQ(std::count(r.err.begin(), r.err.end(), '\n'), 1) << r.err;
+    EXPECT_NE(r.err.find(fragment), std::string::npos) << r.err;
+  }
+
+  fs::path dir_;
+};
+
+const char* kEdges = "source,target\n1,2\n2,3\n3,4\n4,1\n1,3\n";
+const char* kTarget = "node,value\n1,1.12\n2,1.05\n3,1.01\n4,1.1\n";
+
+TEST_F(Cli, SimulateWithoutArgumentsRunsThePaperCase) {
+  const CliRun r = perron("simulate --no-plots --out " + (dir_ / "out").string());
+  ASSERT_EQ(r.code, 0) << r.err;
+  const json s = json::parse(perron::read_file(dir_ / "out" / "summary.json"));
+  EXPECT_EQ(s["scenario"], "paper-case");
+  EXPECT_EQ(s["agents"], json({"B1", "B2", "B3", "B4"}));
+  EXPECT_LE(s["voltage"]["max_abs_error"].get<double>(), 1e-4);
+  EXPECT_LE(s["reactive_power"]["sharing_spread"].get<double>(), 1e-4);
+  EXPECT_LE(s["soc"]["balance_spread"].get<double>(), 1e-4);
+  EXPECT_LE(s["active_power"]["sharing_spread"].get<double>(), 1e-4);
+  const double kappa[] = {1.12, 1.05, 1.01, 1.1};
+  for (int i = 0; i < 4; ++i) EXPECT_NEAR(s["voltage"]["target"][i].get<double>(), kappa[i], 1e-12);
+  for (const char* key :
+       {"voltage_decay_rate", "reactive_decay_rate", "soc_decay_rate", "gain_bound"}) {
+    EXPECT_GT(s["stability"][key].get<double>(), 0.0) << key;
+  }
+  EXPECT_TRUE(s["stability"]["gain_condition_holds"].get<bool>());
+  for (const char* key : {"voltage", "reactive_power", "soc", "active_power"}) {
+    EXPECT_TRUE(s[key]["settling_time"].is_number()) << key;
+  }
+  const std::string csv = perron::read_file(dir_ / "out" / "timeseries.csv");
+  EXPECT_EQ(csv.substr(0, csv.find('\n')),
+            "time,V[B1],V[B2],V[B3],V[B4],Q[B1],Q[B2],Q[B3],Q[B4],Vn[B1],Vn[B2],Vn[B3],Vn[B4],"
+            "E[B1],E[B2],E[B3],E[B4],P[B1],P[B2],P[B3],P[B4]");
+  EXPECT_EQ(csv.find("nan"), std::string::npos);
+  // Determinism: a second run writes the same bytes.
+  ASSERT_EQ(perron("simulate --no-plots --out " + (dir_ / "again").string()).code, 0);
+  EXPECT_EQ(csv, perron::read_file(dir_ / "again" / "timeseries.csv"));
+  EXPECT_EQ(perron::read_file(dir_ / "out" / "summary.json"),
+            perron::read_file(dir_ / "again" / "summary.json"));
+}
+
+TEST_F(Cli, SimulateDrawsBothFigures) {
+  if (std::system("/usr/bin/python3 -c 'import matplotlib' >/dev/null 2>&1") != 0)
+    GTEST_SKIP() << "no matplotlib";
+  const CliRun r = perron("simulate --out " + (dir_ / "out").string());
+  ASSERT_EQ(r.code, 0) << r.err;
+  for (const char* f :
+       {"voltage_reactive.png", "voltage_reactive.svg", "soc_power.png", "soc_power.svg"}) {
+    EXPECT_GT(fs::file_size(dir_ / "out" / "figures" / f), 10000u) << f;
+  }
+}
+
+TEST_F(Cli, WeightsJsonCsvAndPinvAgree) {
+  const std::string g = file("edges.csv", kEdges), t = file("target.csv", kTarget);
+  const CliRun r = perron("weights --graph " + g + " --target " + t);
+  ASSERT_EQ(r.code, 0) << r.err;
+  const json j = json::parse(r.out);
+  EXPECT_EQ(j["nodes"], json({"1", "2", "3", "4"}));
+  EXPECT_NEAR(j["spectral_radius"].get<double>(), 1.2207440846, 1e-9);  // root of x^4 = x + 1
+  EXPECT_EQ(j["eigenvalue"], j["spectral_radius"]);
+  ASSERT_EQ(j["weights"].size(), 5u);
+  // Independent residual check of W v = lambda v from the printed weights.
+  std::map<std::string, double> v{{"1", 1.12}, {"2", 1.05}, {"3", 1.01}, {"4", 1.1}}, wv;
+  for (const auto& w : j["weights"]) {
+    EXPECT_GT(w["weight"].get<double>(), 0.0);
+    wv[w["target"].get<std::string>()] +=
+        w["weight"].get<double>() * v[w["source"].get<std::string>()];
+  }
+  const double lambda = j["eigenvalue"].get<double>();
+  for (const auto& [id, val] : v) EXPECT_NEAR(wv[id], lambda * val, 1e-12);
+  EXPECT_LE(j["certificate"]["max_residual"].get<double>(), 1e-14);
+  EXPECT_NEAR(j["certificate"]["perron_root"].get<double>(), lambda, 1e-10);
+
+  const CliRun pinv = perron("weights --method pinv --eigenvalue 2.5 --graph " + g + " --target " + t);
+  const CliRun closed = perron("weights --eigenvalue 2.5 --graph " + g + " --target " + t);
+  ASSERT_EQ(pinv.code, 0) << pinv.err;
+  const json a = json::parse(pinv.out), b = json::parse(closed.out);
+  for (int k = 0; k < 5; ++k)
+    EXPECT_NEAR(a["weights"][k]["weight"].get<double>(), b["weights"][k]["weight"].get<double>(),
+                1e-12);
+
+  const CliRun csv = perron("weights --format csv --graph " + g + " --target " + t);
+  ASSERT_EQ(csv.code, 0);
+  EXPECT_EQ(csv.out.rfind("source,target,weight\n", 0), 0u);
+  EXPECT_EQ(std::count(csv.out.begin(), csv.out.end(), '\n'), 6);
+}
+
+TEST_F(Cli, CentralityMatchesNetworkx) {
+  const std::string g = file("edges.csv", "source,target\na,b\nb,c\nc,a\nc,d\nd,a\nb,d\n");
+  const CliRun r = perron("centrality --graph " + g);
+  ASSERT_EQ(r.code, 0) << r.err;
+  const json j = json::parse(r.out);
+  EXPECT_TRUE(j["primitive"].get<bool>());
+  EXPECT_LE(j["bounds"][0].get<double>(), j["spectral_radius"].get<double>());
+  EXPECT_GE(j["bounds"][1].get<double>(), j["spectral_radius"].get<double>());
+  if (std::system("/usr/bin/python3 -c 'import networkx' >/dev/null 2>&1") != 0)
+    GTEST_SKIP() << "no networkx";
+  const std::string script =
+      file("nx.py",
+           "import networkx as nx, json, sys\n"
+           "G = nx.DiGraph([('a','b'),('b','c'),('c','a'),('c','d'),('d','a'),('b','d')])\n"
+           "c = nx.eigenvector_centrality(G, tol=1e-13, max_iter=100000)\n"
+           "print(json.dumps([c[k] for k in ['a','b','c','d']]))\n");
+  const std::string out = (dir_ / "nx.json").string();
+  ASSERT_EQ(std::system(("/usr/bin/python3 " + script + " > " + out).c_str()), 0);
+  const json nx = json::parse(perron::read_file(out));
+  for (int i = 0; i < 4; ++i) EXPECT_NEAR(j["vector"][i].get<double>(), nx[i].get<double>(), 1e-8);
+}
+
+TEST_F(Cli, RingIsImprimitive) {
+  const CliRun r = perron("centrality --graph " + file("ring.csv", "source,target\na,b\nb,c\nc,a\n"));
+  ASSERT_EQ(r.code, 0) << r.err;
+  const json j = json::parse(r.out);
+  EXPECT_FALSE(j["primitive"].get<bool>());
+  EXPECT_NEAR(j["spectral_radius"].get<double>(), 1.0, 1e-12);
+}
+
+TEST_F(Cli, AnalyzeGainCondition) {
+  const std::string g = file("edges.csv", kEdges);
+  const std::string t = file(
+      "target.csv", "node,value\n1,1.111111111111\n2,2.222222222222\n3,1.25\n4,1.515151515152\n");
+  const json ok =
+      json::parse(perron("analyze --graph " + g + " --target " + t + " --kP 1 --kE 1").out);
+  const json bad =
+      json::parse(perron("analyze --graph " + g + " --target " + t + " --kP 1 --kE 5").out);
+  EXPECT_TRUE(ok["second_order"]["condition_holds"].get<bool>());
+  EXPECT_LT(ok["second_order"]["spectral_abscissa"].get<double>(), 0.0);
+  EXPECT_FALSE(bad["second_order"]["condition_holds"].get<bool>());
+  EXPECT_GT(bad["second_order"]["spectral_abscissa"].get<double>(), 0.0);
+  EXPECT_NEAR(ok["second_order"]["gain_bound"].get<double>(), 0.4224, 1e-3);
+  const CliRun scen =
+      perron("analyze " + std::string(PERRON_SOURCE_DIR) + "/examples/paper_case.toml");
+  ASSERT_EQ(scen.code, 0) << scen.err;
+  EXPECT_TRUE(json::parse(scen.out)["stable"].get<bool>());
+}
+
+TEST_F(Cli, BadInputsGiveOneLineAndExitTwo) {
+  const std::string t = file("target.csv", kTarget);
+  expect_input_error(
+      perron("weights --graph " + file("h.csv", "from,to\n1,2\n") + " --target " + t),
+      dir_.string() + "/h.csv:1:");
+  expect_input_error(
+      perron("weights --graph " + file("f.csv", "source,target\n1,2\n2\n") + " --target " + t),
+      dir_.string() + "/f.csv:3:");
+  expect_input_error(perron("weights --graph " + file("e.csv", "") + " --target " + t),
+                     dir_.string() + "/e.csv");
+  expect_input_error(perron("weights --graph " + file("g.csv", kEdges) + " --target " +
+                            file("neg.csv", "node,value\n1,1\n2,-1\n3,1\n4,1\n")),
+                     dir_.string() + "/neg.csv:3:");
+  expect_input_error(perron("weights --graph " + file("g.csv", kEdges) + " --target " +
+                            file("unk.csv", "node,value\n1,1\n2,1\n3,1\n9,1\n")),
+                     dir_.string() + "/unk.csv:5:", "unknown agent");
+  expect_input_error(
+      perron("centrality --graph " + file("nsc.csv", "source,target\n1,2\n2,1\n2,3\n")),
+      dir_.string() + "/nsc.csv", "not strongly connected");
+  expect_input_error(perron("simulate --no-plots " + file("bad.toml", "[scenario\nname = 1\n")),
+                     dir_.string() + "/bad.toml:1:");
+  std::string scenario =
+      perron::read_file(std::string(PERRON_SOURCE_DIR) + "/examples/paper_case.toml");
+  const std::string unknown =
+      std::string(scenario).replace(scenario.find("to = \"B2\""), 9, "to = \"B9\"");
+  expect_input_error(perron("simulate --no-plots " + file("unknown.toml", unknown)),
+                     dir_.string() + "/unknown.toml:", "unknown agent 'B9'");
+  const std::string unstable =
+      std::string(scenario).replace(scenario.find("k_power = 4.0"), 13, "k_power = 0.01");
+  const fs::path out = dir_ / "never";
+  const CliRun r =
+      perron("simulate --no-plots --out " + out.string() + " " + file("unstable.toml", unstable));
+  expect_input_error(r, dir_.string() + "/unstable.toml", "gain bound");
+  EXPECT_FALSE(fs::exists(out));  // nothing written for refused input
+  expect_input_error(perron("simulate --bogus"), "");
+  expect_input_error(perron("weights --graph " + file("g.csv", kEdges)), "");  // --target missing
+}
+
+TEST_F(Cli, AllowUnstableSimulatesAndReportsDivergence) {
+  std::string scenario =
+      perron::read_file(std::string(PERRON_SOURCE_DIR) + "/examples/paper_case.toml");
+  scenario.replace(scenario.find("k_power = 4.0"), 13, "k_power = 0.01");
+  scenario.replace(scenario.find("time_scale = 10.0"), 17, "time_scale = 0.1");
+  scenario.replace(scenario.find("duration = 80.0"), 15, "duration = 800.0");
+  const CliRun r = perron("simulate --no-plots --allow-unstable --out " + (dir_ / "out").string() +
+                       " " + file("u.toml", scenario));
+  EXPECT_EQ(r.code, 1) << r.err;
+  const json s = json::parse(perron::read_file(dir_ / "out" / "summary.json"));
+  EXPECT_TRUE(s["run"]["diverged"].get<bool>());
+  EXPECT_FALSE(s["stability"]["gain_condition_holds"].get<bool>());
+  const std::string csv = perron::read_file(dir_ / "out" / "timeseries.csv");
+  EXPECT_EQ(csv.find("nan"), std::string::npos);
+  EXPECT_EQ(csv.find("inf"), std::string::npos);
+}
+
+TEST_F(Cli, HelpExplainsEverySubcommand) {
+  const CliRun r = perron("--help");
+  EXPECT_EQ(r.code, 0);
+  for (const char* sub : {"simulate", "weights", "centrality", "analyze"})
+    EXPECT_NE(r.out.find(sub), std::string::npos) << sub;
+  const CliRun s = perron("simulate --help");
+  EXPECT_NE(s.out.find("--allow-unstable"), std::string::npos);
+}
+
+}  // namespace

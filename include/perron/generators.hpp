@@ -14,6 +14,8 @@ enum class GraphFamily {
   kRandom,      // random Hamiltonian-cycle backbone + random links, out-degree `degree`
   kRing,        // directed ring (imprimitive, period n)
   kFeeder,      // bidirectional feeder-like tree plus a few chords
+                // (n/20 + 1 one-way chords; the tree is bipartite, so a small feeder can have
+                // period 2 when no chord closes an odd cycle, chance ~2^-(n/20 + 1))
   kSmallWorld,  // directed Watts-Strogatz: ring lattice with `degree` successors, rewired
 };
 
@@ -35,7 +37,8 @@ std::string_view family_name(GraphFamily family);
 Graph generate_graph(const GeneratorOptions& options);
 
 // Per-agent capacities for generated fleets: seeded, positive, in [0.5, 2] (p.u.). Used for the
-// targets (v = 1/K) and for generated scenarios.
+// targets (v = 1/K) and for generated scenarios. Uniform: 0.5 + 1.5 u with u in [0, 1) from 53
+// bits (the CLI inverts this map); the first k values do not depend on `nodes` beyond k.
 std::vector<double> generate_capacities(NodeIndex nodes, std::uint64_t seed);
 
 }  // namespace perron

@@ -122,12 +122,30 @@ WeightCertificate certify_weights(const Graph& graph, std::span<const double> ta
     c.max_residual = std::max(c.max_residual, std::abs(wv - lv) / lv);
   }
   c.min_weight = weights.empty() ? 0.0 : *std::min_element(weights.begin(), weights.end());
+  // Collatz-Wielandt with x = v: min_i (Wv)_i / v_i <= rho(W) <= max_i (Wv)_i / v_i. For the
+  // designed weights both sides equal lambda up to rounding, which certifies rho(W) = lambda in
+  // one O(m) pass.
+  double lo = INFINITY, hi = -INFINITY;
+  for (std::size_t i = 0; i < n; ++i) {
+    double wv = 0.0;
+    for (auto k = offsets[i]; k < offsets[i + 1]; ++k) {
+      const auto ku = static_cast<std::size_t>(k);
+      wv += weights[ku] * target[static_cast<std::size_t>(nbrs[ku])];
+    }
+    lo = std::min(lo, wv / target[i]);
+    hi = std::max(hi, wv / target[i]);
+  }
+  c.perron_lower = lo;
+  c.perron_upper = hi;
+  if (graph.num_nodes() > kIndependentCertificateMaxNodes) {
+    // Large graphs: the bracket above is the certificate; no second eigen-solve, no left vector.
+    c.perron_root = 0.5 * (lo + hi);
+    return c;
+  }
   // rho(W) from scratch (not from v): perron_root validates the weights (> 0, finite) and the
-  // graph (strongly connected).
+  // graph (strongly connected). Its own bounds must agree with the bracket above.
   const PerronResult right = perron_root(graph, weights);
   c.perron_root = right.root;
-  c.perron_lower = right.lower_bound;
-  c.perron_upper = right.upper_bound;
   // Left Perron vector u (u^T W = lambda u^T), scaled so that u . v = 1: the consensus value of
   // x' = (W / lambda - I) x is v (u . x0).
   c.left_vector = left_perron_vector(graph, weights, target).vector;

@@ -2,12 +2,15 @@
 
 #include <algorithm>
 #include <cmath>
+#include <charconv>
 #include <set>
+#include <unordered_map>
 #include <string>
 #include <toml++/toml.h>
 
 #include "perron/atomic_file.hpp"
 #include "perron/error.hpp"
+#include "perron/graph_io.hpp"
 
 namespace perron {
 
@@ -123,6 +126,76 @@ std::vector<const toml::table*> table_array(const toml::table& root, std::string
   return out;
 }
 
+constexpr std::string_view kAgentsHeader = "id,kappa,droop_q,inv_capacity,soc0,p0,q0,v0,leader";
+
+// Agents table for large fleets: CSV with header kAgentsHeader, one agent per line; `leader` is
+// 0 or 1 (a leader has pinning gain 1 and the grid reference).
+std::vector<AgentSpec> parse_agents_csv(std::string_view text, const std::string& file, double reference) {
+  std::vector<AgentSpec> agents;
+  std::size_t pos = 0;
+  int line = 0;
+  bool header = true;
+  std::set<std::string_view> seen;
+  while (pos < text.size()) {
+    std::size_t end = text.find('\n', pos);
+    if (end == std::string_view::npos) end = text.size();
+    std::string_view row = text.substr(pos, end - pos);
+    pos = end + 1;
+    ++line;
+    if (!row.empty() && row.back() == '\r') row.remove_suffix(1);
+    if (row.empty()) continue;
+    if (header) {
+      if (row != kAgentsHeader) throw InputError("agents file header must be '" + std::string(kAgentsHeader) + "'", file, line);
+      header = false;
+      continue;
+    }
+    std::string_view fields[9];
+    std::size_t count = 0, start = 0;
+    while (count < 9) {
+      const std::size_t comma = row.find(',', start);
+      fields[count++] = row.substr(start, comma == std::string_view::npos ? std::string_view::npos : comma - start);
+      if (comma == std::string_view::npos) break;
+      start = comma + 1;
+      if (count == 9) {
+        count = 10;
+        break;
+      }
+    }
+    if (count != 9) throw InputError("expected 9 fields (" + std::string(kAgentsHeader) + ")", file, line);
+    double values[8];
+    for (int f = 1; f < 9; ++f) {
+      const std::string_view field = fields[f];
+      auto [ptr, ec] = std::from_chars(field.data(), field.data() + field.size(), values[f - 1]);
+      if (ec != std::errc() || ptr != field.data() + field.size() || !std::isfinite(values[f - 1])) {
+        throw InputError("field " + std::to_string(f + 1) + " ('" + std::string(field) + "') is not a finite number", file, line);
+      }
+    }
+    if (fields[0].empty()) throw InputError("empty agent id", file, line);
+    if (!seen.insert(fields[0]).second) throw InputError("duplicate agent id '" + std::string(fields[0]) + "'", file, line);
+    AgentSpec a;
+    a.id = std::string(fields[0]);
+    a.line = line;
+    auto positive = [&](double v, const char* what) {
+      if (v <= 0.0) throw InputError(std::string(what) + " of agent '" + a.id + "' must be > 0, got " + TableReader::fmt(v), file, line);
+      return v;
+    };
+    a.parameters.kappa = positive(values[0], "kappa");
+    a.parameters.droop_q = positive(values[1], "droop_q");
+    a.parameters.inv_capacity = positive(values[2], "inv_capacity");
+    a.soc0 = values[3];
+    a.p0 = values[4];
+    a.q0 = values[5];
+    a.v0 = positive(values[6], "v0");
+    if (values[7] != 0.0 && values[7] != 1.0) throw InputError("leader must be 0 or 1", file, line);
+    a.leader = values[7] == 1.0;
+    a.parameters.pinning_gain = a.leader ? 1.0 : 0.0;
+    a.parameters.reference = reference;
+    agents.push_back(std::move(a));
+  }
+  if (agents.empty()) throw InputError("agents file has no agents", file);
+  return agents;
+}
+
 }  // namespace
 
 Scenario parse_scenario(std::string_view text, const std::string& file) {
@@ -135,7 +208,7 @@ Scenario parse_scenario(std::string_view text, const std::string& file) {
   Scenario s;
   s.file = file;
   TableReader top(root, "scenario file", file);
-  top.allow_only({"scenario", "grid", "agent", "link", "control", "solver", "event", "output"});
+  top.allow_only({"scenario", "grid", "graph", "agent", "link", "control", "solver", "event", "output"});
 
   if (const auto* t = subtable(root, "scenario", file)) {
     TableReader r(*t, "[scenario]", file);
@@ -153,9 +226,24 @@ Scenario parse_scenario(std::string_view text, const std::string& file) {
     s.reference_voltage = r.positive("reference_voltage", s.reference_voltage);
   }
 
+  // [graph] agents/edges files (paths relative to the scenario file) replace [[agent]]/[[link]]
+  // for fleets too large to list inline.
+  std::optional<std::filesystem::path> agents_file, edges_file;
+  if (const auto* t = subtable(root, "graph", file)) {
+    TableReader r(*t, "[graph]", file);
+    r.allow_only({"agents", "edges"});
+    const auto base = std::filesystem::path(file).parent_path();
+    if (auto a = r.string("agents")) agents_file = base / *a;
+    if (auto e = r.string("edges")) edges_file = base / *e;
+  }
   const auto agents = table_array(root, "agent", file);
-  if (agents.empty()) throw InputError("no [[agent]] entries", file);
+  if (agents_file && !agents.empty()) throw InputError("give agents either in [graph] agents or as [[agent]] entries, not both", file, line_of(*agents.front()));
+  if (!agents_file && agents.empty()) throw InputError("no [[agent]] entries", file);
   std::set<std::string> seen;
+  if (agents_file) {
+    s.agents = parse_agents_csv(read_file(*agents_file), agents_file->string(), s.reference_voltage);
+    for (const auto& a : s.agents) seen.insert(a.id);
+  }
   for (const toml::table* t : agents) {
     TableReader r(*t, "[[agent]]", file);
     r.allow_only({"id", "kappa", "droop_q", "inv_capacity", "soc0", "p0", "q0", "v0", "leader",
@@ -185,7 +273,8 @@ Scenario parse_scenario(std::string_view text, const std::string& file) {
     s.agents.push_back(std::move(a));
   }
   if (std::none_of(s.agents.begin(), s.agents.end(), [](const AgentSpec& a) { return a.leader; })) {
-    throw InputError("no leader: mark at least one [[agent]] with 'leader = true' (it receives the voltage reference)", file, line_of(*agents.front()));
+    throw InputError("no leader: mark at least one [[agent]] with 'leader = true' (it receives the voltage reference)", file,
+                     agents.empty() ? 0 : line_of(*agents.front()));
   }
   auto index_of = [&](const TableReader& r, std::string_view key) -> NodeIndex {
     auto id = r.string(key);
@@ -196,7 +285,25 @@ Scenario parse_scenario(std::string_view text, const std::string& file) {
     r.fail(*r.node_or_table(key), "unknown agent '" + *id + "'");
   };
   const auto links = table_array(root, "link", file);
-  if (links.empty()) throw InputError("no [[link]] entries: the agents need a communication graph", file);
+  if (edges_file && !links.empty()) throw InputError("give links either in [graph] edges or as [[link]] entries, not both", file, line_of(*links.front()));
+  if (edges_file) {
+    // Read with the edge-list reader (its errors name the edge file's lines), then map its ids
+    // onto the agents.
+    const Graph g = read_edge_csv(*edges_file);
+    std::unordered_map<std::string, NodeIndex> index;
+    for (std::size_t i = 0; i < s.agents.size(); ++i) index.emplace(s.agents[i].id, static_cast<NodeIndex>(i));
+    std::vector<NodeIndex> map(static_cast<std::size_t>(g.num_nodes()));
+    for (NodeIndex i = 0; i < g.num_nodes(); ++i) {
+      auto it = index.find(g.id(i));
+      if (it == index.end()) throw InputError("unknown agent '" + g.id(i) + "' in the edge list", edges_file->string());
+      map[static_cast<std::size_t>(i)] = it->second;
+    }
+    s.links.reserve(static_cast<std::size_t>(g.num_links()));
+    for (const Link& l : g.links()) s.links.push_back({map[static_cast<std::size_t>(l.source)], map[static_cast<std::size_t>(l.target)]});
+    s.links_file = edges_file->string();
+  } else if (links.empty()) {
+    throw InputError("no [[link]] entries: the agents need a communication graph", file);
+  }
   for (const toml::table* t : links) {
     TableReader r(*t, "[[link]]", file);
     r.allow_only({"from", "to"});
@@ -282,7 +389,8 @@ Graph scenario_graph(const Scenario& s) {
   std::vector<std::string> ids;
   ids.reserve(s.agents.size());
   for (const auto& a : s.agents) ids.push_back(a.id);
-  return Graph::from_links(std::move(ids), s.links, LinkOrigin{s.file, s.link_lines});
+  return Graph::from_links(std::move(ids), s.links,
+                           LinkOrigin{s.links_file.empty() ? s.file : s.links_file, s.link_lines});
 }
 
 }  // namespace perron

@@ -48,7 +48,8 @@ struct Scenario {
   double reference_voltage = 1.0;
   std::vector<AgentSpec> agents;
   std::vector<Link> links;
-  std::vector<int> link_lines;
+  std::vector<int> link_lines;      // lines of [[link]] entries (empty for an edges file)
+  std::string links_file;           // the [graph] edges file, when links come from one
   ControlGains gains;
   std::optional<double> eigenvalue;  // default rho(Z)
   SolverOptions solver;

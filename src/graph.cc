@@ -1,6 +1,7 @@
 #include "perron/graph.hpp"
 
 #include <algorithm>
+#include <cassert>
 #include <string>
 
 #include "perron/error.hpp"
@@ -44,14 +45,33 @@ Graph Graph::from_links(std::vector<std::string> ids, std::span<const Link> link
     ++offsets[static_cast<std::size_t>(l.target) + 1];
   }
   for (std::size_t i = 0; i < static_cast<std::size_t>(n); ++i) offsets[i + 1] += offsets[i];
+  // Fast path: scatter the 4-byte sources into their rows, sort each row, and look for repeats.
+  // Only when the input has a problem is the slower pass below run, which keeps each link's
+  // number beside its source so that the earliest problem can be named with its line.
+  {
+    std::vector<LinkIndex> fill(offsets.begin(), offsets.end() - 1);
+    g.in_neighbours_.resize(links.size());
+    for (const Link& l : links) {
+      g.in_neighbours_[static_cast<std::size_t>(fill[static_cast<std::size_t>(l.target)]++)] = l.source;
+    }
+  }
+  bool repeated = false;
+  for (NodeIndex i = 0; i < n; ++i) {
+    auto b = g.in_neighbours_.begin() + offsets[static_cast<std::size_t>(i)];
+    auto e = g.in_neighbours_.begin() + offsets[static_cast<std::size_t>(i) + 1];
+    std::sort(b, e);
+    repeated = repeated || std::adjacent_find(b, e) != e;
+  }
+  if (first_self_loop == kNone && !repeated) {
+    g.row_offsets_ = std::move(offsets);
+    return g;
+  }
   std::vector<LinkIndex> fill(offsets.begin(), offsets.end() - 1);
-  // Keep the link number beside the source so a duplicate can be traced to its line.
   std::vector<std::pair<NodeIndex, std::size_t>> entries(links.size());
   for (std::size_t k = 0; k < links.size(); ++k) {
     entries[static_cast<std::size_t>(fill[static_cast<std::size_t>(links[k].target)]++)] = {
         links[k].source, k};
   }
-  g.in_neighbours_.resize(links.size());
   std::size_t first_duplicate = kNone;
   std::size_t duplicate_of = 0;
   NodeIndex duplicate_target = 0;
@@ -67,7 +87,6 @@ Graph Graph::from_links(std::vector<std::string> ids, std::span<const Link> link
         duplicate_of = (it - 1)->second;
         duplicate_target = i;
       }
-      g.in_neighbours_[static_cast<std::size_t>(it - entries.begin())] = it->first;
     }
   }
   if (first_self_loop != kNone && first_self_loop < first_duplicate) {
@@ -76,17 +95,14 @@ Graph Graph::from_links(std::vector<std::string> ids, std::span<const Link> link
                          "' (an agent does not receive its own state over a link)",
                      origin.file, origin_line(origin, first_self_loop));
   }
-  if (first_duplicate != kNone) {
-    const int earlier = origin_line(origin, duplicate_of);
-    throw InputError("duplicate link " +
-                         g.ids_[static_cast<std::size_t>(links[first_duplicate].source)] + " -> " +
-                         g.ids_[static_cast<std::size_t>(duplicate_target)] +
-                         (earlier > 0 ? " (first given on line " + std::to_string(earlier) + ")"
-                                      : std::string()),
-                     origin.file, origin_line(origin, first_duplicate));
-  }
-  g.row_offsets_ = std::move(offsets);
-  return g;
+  assert(first_duplicate != kNone);
+  const int earlier = origin_line(origin, duplicate_of);
+  throw InputError("duplicate link " +
+                       g.ids_[static_cast<std::size_t>(links[first_duplicate].source)] + " -> " +
+                       g.ids_[static_cast<std::size_t>(duplicate_target)] +
+                       (earlier > 0 ? " (first given on line " + std::to_string(earlier) + ")"
+                                    : std::string()),
+                   origin.file, origin_line(origin, first_duplicate));
 }
 
 std::optional<NodeIndex> Graph::find(std::string_view id) const {

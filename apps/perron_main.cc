@@ -292,7 +292,8 @@ int run_generate(const GenerateArgs& args) {
   perron::write_node_values(out / "target.csv", graph, capacity);
   if (args.scenario) {
     // Per-agent data derived deterministically from the seed: KQ = KP = 1/capacity, kappa in
-    // [0.95, 1.05], SoC in [0.5, 0.9], agent 0 the leader.
+    // [0.95, 1.05], SoC in [0.5, 0.9]; every 50th agent is a leader (pinning one agent of a
+    // large fleet gives a voltage decay rate that falls with n).
     const auto kappa_draw = perron::generate_capacities(graph.num_nodes(), args.seed + 1);
     const auto soc_draw = perron::generate_capacities(graph.num_nodes(), args.seed + 2);
     std::string agents = "id,kappa,droop_q,inv_capacity,soc0,p0,q0,v0,leader\n";
@@ -301,7 +302,7 @@ int run_generate(const GenerateArgs& args) {
       const auto iu = static_cast<std::size_t>(i);
       const double u_kappa = (kappa_draw[iu] - 0.5) / 1.5, u_soc = (soc_draw[iu] - 0.5) / 1.5;
       agents += fmt::format("{},{},{},{},{},{},{},{},{}\n", graph.id(i), 0.95 + 0.1 * u_kappa, 1.0 / capacity[iu],
-                            1.0 / capacity[iu], 0.5 + 0.4 * u_soc, 0.1, 0.05, 1.0, i == 0 ? 1 : 0);
+                            1.0 / capacity[iu], 0.5 + 0.4 * u_soc, 0.02, 0.05, 1.0, i % 50 == 0 ? 1 : 0);
     }
     perron::write_file_atomic(out / "agents.csv", agents);
     perron::write_file_atomic(

@@ -256,3 +256,64 @@ TEST_F(Cli, HelpExplainsEverySubcommand) {
 }
 
 }  // namespace
+
+namespace {
+
+TEST_F(Cli, GenerateIsDeterministicAndFeedsTheOtherCommands) {
+  const std::string a = (dir_ / "a").string(), b = (dir_ / "b").string(), c = (dir_ / "c").string();
+  ASSERT_EQ(perron("generate --family small-world --nodes 300 --degree 4 --seed 7 --out " + a).code, 0);
+  ASSERT_EQ(perron("generate --family small-world --nodes 300 --degree 4 --seed 7 --out " + b).code, 0);
+  ASSERT_EQ(perron("generate --family small-world --nodes 300 --degree 4 --seed 8 --out " + c).code, 0);
+  EXPECT_EQ(perron::read_file(a + "/edges.csv"), perron::read_file(b + "/edges.csv"));
+  EXPECT_EQ(perron::read_file(a + "/target.csv"), perron::read_file(b + "/target.csv"));
+  EXPECT_NE(perron::read_file(a + "/edges.csv"), perron::read_file(c + "/edges.csv"));
+  const CliRun w = perron("weights --graph " + a + "/edges.csv --target " + a + "/target.csv");
+  ASSERT_EQ(w.code, 0) << w.err;
+  EXPECT_LE(json::parse(w.out)["certificate"]["max_residual"].get<double>(), 1e-13);
+  for (const char* family : {"ring", "feeder", "random"}) {
+    const std::string d = (dir_ / family).string();
+    ASSERT_EQ(perron(std::string("generate --family ") + family + " --nodes 50 --out " + d).code, 0);
+    const CliRun r = perron("centrality --graph " + d + "/edges.csv");
+    ASSERT_EQ(r.code, 0) << family << r.err;
+    EXPECT_EQ(json::parse(r.out)["primitive"].get<bool>(), std::string(family) != "ring") << family;
+  }
+  expect_input_error(perron("generate --family tree --nodes 10 --out " + a), "", "tree");
+  expect_input_error(perron("generate --nodes 1 --out " + a), "", "nodes");
+}
+
+// A generated fleet with [graph] agents/edges files: simulate reaches the objectives for every
+// agent while recording only the one listed in [output].
+TEST_F(Cli, GeneratedScenarioSimulates) {
+  const std::string d = (dir_ / "fleet").string();
+  ASSERT_EQ(perron("generate --family random --nodes 400 --degree 4 --seed 3 --duration 60 --scenario --out " + d).code, 0);
+  const CliRun r = perron("simulate --no-plots --out " + d + "/out " + d + "/scenario.toml");
+  ASSERT_EQ(r.code, 0) << r.err;
+  const json s = json::parse(perron::read_file(d + "/out/summary.json"));
+  EXPECT_EQ(s["agents"].size(), 400u);
+  EXPECT_LE(s["voltage"]["max_abs_error"].get<double>(), 1e-3);
+  const std::string csv = perron::read_file(d + "/out/timeseries.csv");
+  EXPECT_EQ(csv.substr(0, csv.find('\n')), "time,V[0],Q[0],Vn[0],E[0],P[0]");
+  // A bad agents file names its line.
+  std::string agents = perron::read_file(d + "/agents.csv");
+  const auto second_line = agents.find('\n') + 1;
+  agents.replace(second_line, agents.find('\n', second_line) - second_line, "0,1,-0.5,1,0.5,0,0,1,1");
+  std::ofstream(d + "/agents.csv") << agents;
+  expect_input_error(perron("simulate --no-plots --out " + d + "/out2 " + d + "/scenario.toml"), d + "/agents.csv:2:", "droop_q");
+}
+
+TEST_F(Cli, TableOneModesFromTheExamples) {
+  const std::string root = PERRON_SOURCE_DIR;
+  ASSERT_EQ(perron("simulate --no-plots --out " + (dir_ / "c").string() + " " + root + "/examples/consensus.toml").code, 0);
+  const json c = json::parse(perron::read_file(dir_ / "c" / "summary.json"));
+  for (const auto& v : c["voltage"]["final"]) EXPECT_NEAR(v.get<double>(), 1.02, 1e-4);
+  ASSERT_EQ(perron("simulate --no-plots --out " + (dir_ / "h").string() + " " + root + "/examples/containment.toml").code, 0);
+  const json h = json::parse(perron::read_file(dir_ / "h" / "summary.json"));
+  // After the reference change the leaders' references are 0.98 and 1.01 (kappa = 1).
+  for (const auto& v : h["voltage"]["final"]) {
+    EXPECT_GE(v.get<double>(), 0.98 - 1e-6);
+    EXPECT_LE(v.get<double>(), 1.01 + 1e-6);
+  }
+  EXPECT_LE(h["voltage"]["max_abs_error"].get<double>(), 1e-4);
+}
+
+}  // namespace

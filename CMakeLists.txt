@@ -68,6 +68,10 @@ target_link_libraries(perron
   PRIVATE Spectra::Spectra SUNDIALS::arkode SUNDIALS::nvecserial tomlplusplus::tomlplusplus
           nlohmann_json::nlohmann_json fmt::fmt)
 set_target_properties(perron PROPERTIES POSITION_INDEPENDENT_CODE ON)
+find_package(OpenMP)
+if(OpenMP_CXX_FOUND)
+  target_link_libraries(perron PRIVATE OpenMP::OpenMP_CXX)
+endif()
 
 if(NOT PERRON_DEV_MODULES)
 add_executable(perron_cli apps/perron_main.cc)

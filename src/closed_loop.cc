@@ -4,7 +4,12 @@
 #include <Eigen/SparseCore>
 #include <cassert>
 #include <cmath>
+#include <cstdio>
+#include <memory>
 #include <string>
+#ifdef _OPENMP
+#include <omp.h>
+#endif
 
 #include "perron/error.hpp"
 #include "perron/perron_root.hpp"
@@ -44,9 +49,9 @@ void validate_gains(const ControlGains& g) {
   }
 }
 
-ClosedLoopModel build_closed_loop(Graph graph, std::vector<AgentParameters> agents,
-                                  const ControlGains& gains, std::optional<double> eigenvalue) {
-  validate_gains(gains);
+namespace {
+
+void validate_agents(const Graph& graph, const std::vector<AgentParameters>& agents) {
   const auto n = static_cast<std::size_t>(graph.num_nodes());
   if (agents.size() != n) {
     throw InputError("got parameters for " + std::to_string(agents.size()) + " agents, graph has " +
@@ -55,33 +60,83 @@ ClosedLoopModel build_closed_loop(Graph graph, std::vector<AgentParameters> agen
   bool any_leader = false;
   for (std::size_t i = 0; i < n; ++i) {
     const auto& a = agents[i];
-    const std::string who = "agent '" + graph.id(static_cast<NodeIndex>(i)) + "': ";
-    require_positive(a.kappa, who + "kappa");
-    require_positive(a.droop_q, who + "droop_q");
-    require_positive(a.inv_capacity, who + "inv_capacity");
+    // The message prefix is built only on failure (10^6 agents are validated in a few ms).
+    auto who = [&] { return "agent '" + graph.id(static_cast<NodeIndex>(i)) + "': "; };
+    auto positive = [](double x) { return std::isfinite(x) && x > 0.0; };
+    if (!positive(a.kappa)) require_positive(a.kappa, who() + "kappa");
+    if (!positive(a.droop_q)) require_positive(a.droop_q, who() + "droop_q");
+    if (!positive(a.inv_capacity)) require_positive(a.inv_capacity, who() + "inv_capacity");
     if (!std::isfinite(a.pinning_gain) || a.pinning_gain < 0.0) {
-      throw InputError(who + "pinning_gain must be finite and >= 0, got " + num(a.pinning_gain));
+      throw InputError(who() + "pinning_gain must be finite and >= 0, got " + num(a.pinning_gain));
     }
-    if (!std::isfinite(a.reference)) throw InputError(who + "reference must be finite");
+    if (!std::isfinite(a.reference)) throw InputError(who() + "reference must be finite");
     any_leader = any_leader || a.pinning_gain > 0.0;
   }
   if (!any_leader) {
     throw InputError(
         "no leader: at least one agent must be pinned to the voltage reference (leader = true)");
   }
-  ClosedLoopModel m;
-  const PerronResult rho = perron_root(graph);  // also checks strong connectivity
-  m.spectral_radius = rho.root;
-  const double lambda = eigenvalue.value_or(rho.root);
-  std::vector<double> kappa(n), inv_kq(n), inv_kp(n);
-  for (std::size_t i = 0; i < n; ++i) {
-    kappa[i] = agents[i].kappa;
-    inv_kq[i] = 1.0 / agents[i].droop_q;
-    inv_kp[i] = 1.0 / agents[i].inv_capacity;
+}
+
+void check_design(const Graph& graph, const WeightDesign& d, const char* what) {
+  const std::string name(what);
+  if (d.target.size() != static_cast<std::size_t>(graph.num_nodes())) {
+    throw InputError(name + " design: target has " + std::to_string(d.target.size()) +
+                     " values, graph has " + std::to_string(graph.num_nodes()) + " agents");
   }
-  m.voltage_design = design_weights(graph, kappa, lambda);
-  m.reactive_design = design_weights(graph, inv_kq, lambda);
-  m.power_design = design_weights(graph, inv_kp, lambda);
+  if (d.weights.size() != static_cast<std::size_t>(graph.num_links())) {
+    throw InputError(name + " design: " + std::to_string(d.weights.size()) +
+                     " weights, graph has " + std::to_string(graph.num_links()) + " links");
+  }
+  require_positive(d.eigenvalue, name + " design eigenvalue");
+  for (double w : d.weights) {
+    if (!std::isfinite(w) || w <= 0.0) require_positive(w, name + " design weight");
+  }
+}
+
+// Row scales v_i / s_i of the closed form of `d`, or empty when some scaled weight differs
+// from (v_i / s_i) v_j by more than 1e-12 relative.
+std::vector<double> closed_form_row_scales(const Graph& graph, const WeightDesign& d,
+                                           std::span<const double> scaled_weights) {
+  const auto n = static_cast<std::size_t>(graph.num_nodes());
+  const auto offsets = graph.row_offsets();
+  const auto nbrs = graph.in_neighbours();
+  const double* v = d.target.data();
+  std::vector<double> row(n);
+  for (std::size_t i = 0; i < n; ++i) {
+    const auto b = static_cast<std::size_t>(offsets[i]);
+    const auto e = static_cast<std::size_t>(offsets[i + 1]);
+    double s = 0.0;
+    for (std::size_t k = b; k < e; ++k) {
+      const double vj = v[static_cast<std::size_t>(nbrs[k])];
+      s += vj * vj;
+    }
+    if (!(s > 0.0)) return {};
+    row[i] = v[i] / s;
+    for (std::size_t k = b; k < e; ++k) {
+      const double expected = row[i] * v[static_cast<std::size_t>(nbrs[k])];
+      if (!(std::abs(scaled_weights[k] - expected) <= 1e-12 * std::abs(expected))) return {};
+    }
+  }
+  return row;
+}
+
+}  // namespace
+
+ClosedLoopModel assemble_closed_loop(Graph graph, std::vector<AgentParameters> agents,
+                                     const ControlGains& gains, double spectral_radius,
+                                     WeightDesign voltage, WeightDesign reactive,
+                                     WeightDesign power) {
+  validate_gains(gains);
+  validate_agents(graph, agents);
+  check_design(graph, voltage, "voltage");
+  check_design(graph, reactive, "reactive");
+  check_design(graph, power, "power");
+  ClosedLoopModel m;
+  m.spectral_radius = spectral_radius;
+  m.voltage_design = std::move(voltage);
+  m.reactive_design = std::move(reactive);
+  m.power_design = std::move(power);
   m.scaled_voltage = scaled(m.voltage_design);
   m.scaled_reactive = scaled(m.reactive_design);
   m.scaled_power = scaled(m.power_design);
@@ -89,6 +144,52 @@ ClosedLoopModel build_closed_loop(Graph graph, std::vector<AgentParameters> agen
   m.agents = std::move(agents);
   m.gains = gains;
   return m;
+}
+
+bool enable_structured_path(ClosedLoopModel& m) {
+  const auto n = static_cast<std::size_t>(m.num_agents());
+  const auto rv = closed_form_row_scales(m.graph, m.voltage_design, m.scaled_voltage);
+  if (rv.empty()) return false;
+  const auto rq = closed_form_row_scales(m.graph, m.reactive_design, m.scaled_reactive);
+  if (rq.empty()) return false;
+  const auto rp = closed_form_row_scales(m.graph, m.power_design, m.scaled_power);
+  if (rp.empty()) return false;
+  m.row_scales.resize(n);
+  m.message_scales.resize(n);
+  for (std::size_t i = 0; i < n; ++i) {
+    m.row_scales[i] = {rv[i], rq[i], rp[i]};
+    m.message_scales[i] = {m.voltage_design.target[i], m.reactive_design.target[i],
+                           m.power_design.target[i]};
+  }
+  m.structured = true;
+  return true;
+}
+
+ClosedLoopModel build_closed_loop(Graph graph, std::vector<AgentParameters> agents,
+                                  const ControlGains& gains, std::optional<double> eigenvalue) {
+  validate_gains(gains);
+  validate_agents(graph, agents);
+  const auto n = static_cast<std::size_t>(graph.num_nodes());
+  const PerronResult rho = perron_root(graph);  // also checks strong connectivity
+  const double lambda = eigenvalue.value_or(rho.root);
+  std::vector<double> kappa(n), inv_kq(n), inv_kp(n);
+  for (std::size_t i = 0; i < n; ++i) {
+    kappa[i] = agents[i].kappa;
+    inv_kq[i] = 1.0 / agents[i].droop_q;
+    inv_kp[i] = 1.0 / agents[i].inv_capacity;
+  }
+  WeightDesign dv = design_weights(graph, kappa, lambda);
+  WeightDesign dq = design_weights(graph, inv_kq, lambda);
+  WeightDesign dp = design_weights(graph, inv_kp, lambda);
+  ClosedLoopModel m = assemble_closed_loop(std::move(graph), std::move(agents), gains, rho.root,
+                                           std::move(dv), std::move(dq), std::move(dp));
+  [[maybe_unused]] const bool structured = enable_structured_path(m);
+  assert(structured);
+  return m;
+}
+
+std::size_t rhs_workspace_size(const ClosedLoopModel& model) {
+  return 4 * static_cast<std::size_t>(model.num_agents()) + 4;
 }
 
 std::vector<double> model_references(const ClosedLoopModel& model) {
@@ -114,8 +215,94 @@ AgentState agent_state(std::span<const double> x, NodeIndex n, NodeIndex i) {
   return {x[iu], x[nu + iu], x[2 * nu + iu], x[3 * nu + iu]};
 }
 
-void closed_loop_rhs(const ClosedLoopModel& model, std::span<const double> references,
-                     std::span<const double> x, std::span<double> dx, std::span<double> workspace) {
+// OpenMP over agents, schedule(static): each row is summed by one thread in CSR order, so the
+// result does not depend on the number of threads. Small models stay serial.
+#ifdef _OPENMP
+#define PERRON_OMP_PARALLEL _Pragma("omp parallel num_threads(threads) if (parallel)")
+#define PERRON_OMP_FOR _Pragma("omp for schedule(static)")
+#else
+#define PERRON_OMP_PARALLEL
+#define PERRON_OMP_FOR
+#endif
+
+namespace {
+
+constexpr std::size_t kParallelMinAgents = 20000;
+
+int rhs_threads(const ClosedLoopModel& model) {
+#ifdef _OPENMP
+  return model.threads > 0 ? model.threads : omp_get_max_threads();
+#else
+  (void)model;
+  return 1;
+#endif
+}
+
+// The structured path. `msg` (4n doubles, 32-byte aligned) receives, per agent j, the
+// interleaved scaled message (kappa_j V_j, Q_j/KQ_j, P_j/KP_j, Ed_j/KP_j) (message scales of the
+// designs); the second pass gathers one 32-byte record per link.
+void rhs_structured(const ClosedLoopModel& model, std::span<const double> references,
+                    std::span<const double> x, std::span<double> dx, double* msg) {
+  const auto n = static_cast<std::size_t>(model.num_agents());
+  const double* xvn = x.data();
+  const double* xq = x.data() + n;
+  const double* xe = x.data() + 2 * n;
+  const double* xp = x.data() + 3 * n;
+  double* dvn = dx.data();
+  double* dq = dx.data() + n;
+  double* de = dx.data() + 2 * n;
+  double* dp = dx.data() + 3 * n;
+  const AgentParameters* agents = model.agents.data();
+  const LoopScales* ms = model.message_scales.data();
+  const LoopScales* rs = model.row_scales.data();
+  const LinkIndex* offsets = model.graph.row_offsets().data();
+  const NodeIndex* nbrs = model.graph.in_neighbours().data();
+  const double* refs = references.data();
+  const ControlGains gains = model.gains;
+  const auto nn = static_cast<std::ptrdiff_t>(n);
+  [[maybe_unused]] const int threads = rhs_threads(model);
+  [[maybe_unused]] const bool parallel = n >= kParallelMinAgents && threads > 1;
+  PERRON_OMP_PARALLEL
+  {
+    PERRON_OMP_FOR
+    for (std::ptrdiff_t jj = 0; jj < nn; ++jj) {
+      const auto j = static_cast<std::size_t>(jj);
+      const AgentMessage m = make_message(agents[j], gains, {xvn[j], xq[j], xe[j], xp[j]});
+      double* out = msg + 4 * j;
+      out[0] = ms[j].v * m.v;
+      out[1] = ms[j].q * m.q;
+      out[2] = ms[j].p * m.p;
+      out[3] = ms[j].p * m.ed;
+    }
+    PERRON_OMP_FOR
+    for (std::ptrdiff_t ii = 0; ii < nn; ++ii) {
+      const auto i = static_cast<std::size_t>(ii);
+      double sv = 0.0, sq = 0.0, sp = 0.0, se = 0.0;
+      const LinkIndex end = offsets[i + 1];
+      for (LinkIndex k = offsets[i]; k < end; ++k) {
+        const double* in = msg + 4 * static_cast<std::size_t>(nbrs[k]);
+        sv += in[0];
+        sq += in[1];
+        sp += in[2];
+        se += in[3];
+      }
+      const NeighbourAverages avg{rs[i].v * sv, rs[i].q * sq, rs[i].p * sp, rs[i].p * se};
+      AgentParameters a = agents[i];
+      a.reference = refs[i];
+      const AgentDerivative d = agent_derivative(a, gains, {xvn[i], xq[i], xe[i], xp[i]}, avg);
+      dvn[i] = d.vn;
+      dq[i] = d.q;
+      de[i] = d.e;
+      dp[i] = d.p;
+    }
+  }
+}
+
+}  // namespace
+
+void closed_loop_rhs_weighted(const ClosedLoopModel& model, std::span<const double> references,
+                              std::span<const double> x, std::span<double> dx,
+                              std::span<double> workspace) {
   const auto n = static_cast<std::size_t>(model.num_agents());
   assert(x.size() == kStateBlocks * n && dx.size() == x.size() && workspace.size() >= 2 * n);
   assert(references.size() == n);
@@ -123,35 +310,70 @@ void closed_loop_rhs(const ClosedLoopModel& model, std::span<const double> refer
   const double* p = x.data() + 3 * n;
   double* v = workspace.data();
   double* ed = workspace.data() + n;
-  // What every agent transmits (make_message), stored by field.
-  for (std::size_t j = 0; j < n; ++j) {
-    const AgentState s{x[j], q[j], x[2 * n + j], p[j]};
-    const AgentMessage msg = make_message(model.agents[j], model.gains, s);
-    v[j] = msg.v;
-    ed[j] = msg.ed;
-  }
   const auto offsets = model.graph.row_offsets();
   const auto nbrs = model.graph.in_neighbours();
   const double* wv = model.scaled_voltage.data();
   const double* wq = model.scaled_reactive.data();
   const double* wp = model.scaled_power.data();
-  for (std::size_t i = 0; i < n; ++i) {
-    NeighbourAverages avg;
-    for (LinkIndex k = offsets[i]; k < offsets[i + 1]; ++k) {
-      const auto j = static_cast<std::size_t>(nbrs[static_cast<std::size_t>(k)]);
-      const auto ku = static_cast<std::size_t>(k);
-      avg.v += wv[ku] * v[j];
-      avg.q += wq[ku] * q[j];
-      avg.p += wp[ku] * p[j];
-      avg.ed += wp[ku] * ed[j];
+  const auto nn = static_cast<std::ptrdiff_t>(n);
+  [[maybe_unused]] const int threads = rhs_threads(model);
+  [[maybe_unused]] const bool parallel = n >= kParallelMinAgents && threads > 1;
+  PERRON_OMP_PARALLEL
+  {
+    // What every agent transmits (make_message), stored by field.
+    PERRON_OMP_FOR
+    for (std::ptrdiff_t jj = 0; jj < nn; ++jj) {
+      const auto j = static_cast<std::size_t>(jj);
+      const AgentState s{x[j], q[j], x[2 * n + j], p[j]};
+      const AgentMessage msg = make_message(model.agents[j], model.gains, s);
+      v[j] = msg.v;
+      ed[j] = msg.ed;
     }
-    AgentParameters a = model.agents[i];
-    a.reference = references[i];
-    const AgentDerivative d = agent_derivative(a, model.gains, {x[i], q[i], x[2 * n + i], p[i]}, avg);
-    dx[i] = d.vn;
-    dx[n + i] = d.q;
-    dx[2 * n + i] = d.e;
-    dx[3 * n + i] = d.p;
+    PERRON_OMP_FOR
+    for (std::ptrdiff_t ii = 0; ii < nn; ++ii) {
+      const auto i = static_cast<std::size_t>(ii);
+      NeighbourAverages avg;
+      for (LinkIndex k = offsets[i]; k < offsets[i + 1]; ++k) {
+        const auto j = static_cast<std::size_t>(nbrs[static_cast<std::size_t>(k)]);
+        const auto ku = static_cast<std::size_t>(k);
+        avg.v += wv[ku] * v[j];
+        avg.q += wq[ku] * q[j];
+        avg.p += wp[ku] * p[j];
+        avg.ed += wp[ku] * ed[j];
+      }
+      AgentParameters a = model.agents[i];
+      a.reference = references[i];
+      const AgentDerivative d =
+          agent_derivative(a, model.gains, {x[i], q[i], x[2 * n + i], p[i]}, avg);
+      dx[i] = d.vn;
+      dx[n + i] = d.q;
+      dx[2 * n + i] = d.e;
+      dx[3 * n + i] = d.p;
+    }
+  }
+}
+
+void closed_loop_rhs(const ClosedLoopModel& model, std::span<const double> references,
+                     std::span<const double> x, std::span<double> dx, std::span<double> workspace) {
+  if (!model.structured) {
+    closed_loop_rhs_weighted(model, references, x, dx, workspace);
+    return;
+  }
+  const auto n = static_cast<std::size_t>(model.num_agents());
+  assert(x.size() == kStateBlocks * n && dx.size() == x.size());
+  assert(references.size() == n);
+  assert(model.row_scales.size() == n && model.message_scales.size() == n);
+  void* base = workspace.data();
+  std::size_t space = workspace.size() * sizeof(double);
+  if (workspace.size() >= rhs_workspace_size(model) &&
+      std::align(32, 4 * n * sizeof(double), base, space) != nullptr) {
+    rhs_structured(model, references, x, dx, static_cast<double*>(base));
+  } else {
+    std::vector<double> scratch(rhs_workspace_size(model));
+    base = scratch.data();
+    space = scratch.size() * sizeof(double);
+    rhs_structured(model, references, x, dx,
+                   static_cast<double*>(std::align(32, 4 * n * sizeof(double), base, space)));
   }
 }
 

@@ -4,9 +4,13 @@
 #include <nvector/nvector_serial.h>
 #include <sundials/sundials_context.h>
 
+#include <sys/mman.h>
+
 #include <algorithm>
 #include <cassert>
 #include <cmath>
+#include <cstdlib>
+#include <new>
 #include <map>
 #include <memory>
 #include <string>
@@ -37,11 +41,32 @@ std::string num(double x) {
   return buf;
 }
 
+// A buffer of doubles on 2 MB boundaries, advised to use transparent huge pages when large:
+// the structured RHS gathers one 32-byte message per link from it at random, and with 4 KB
+// pages most of those gathers would also miss the TLB at 10^6 agents.
+struct HugeBuffer {
+  double* data = nullptr;
+  std::size_t size = 0;
+  explicit HugeBuffer(std::size_t n) : size(n) {
+    constexpr std::size_t kHuge = std::size_t{2} << 20;
+    const std::size_t bytes = (n * sizeof(double) + kHuge - 1) / kHuge * kHuge;
+    data = static_cast<double*>(std::aligned_alloc(kHuge, bytes));
+    if (data == nullptr) throw std::bad_alloc();
+#ifdef MADV_HUGEPAGE
+    if (bytes >= 4 * kHuge) madvise(data, bytes, MADV_HUGEPAGE);  // advisory; failure is harmless
+#endif
+  }
+  ~HugeBuffer() { std::free(data); }
+  HugeBuffer(const HugeBuffer&) = delete;
+  HugeBuffer& operator=(const HugeBuffer&) = delete;
+  std::span<double> span() { return {data, size}; }
+};
+
 // Everything the ARKODE right-hand-side callback needs.
 struct RhsContext {
   const ClosedLoopModel* model;
   const std::vector<double>* references;
-  std::vector<double> workspace;
+  HugeBuffer workspace;
 };
 
 int arkode_rhs(sunrealtype /*t*/, N_Vector y, N_Vector ydot, void* user_data) {
@@ -49,7 +74,55 @@ int arkode_rhs(sunrealtype /*t*/, N_Vector y, N_Vector ydot, void* user_data) {
   const auto size = static_cast<std::size_t>(N_VGetLength_Serial(y));
   closed_loop_rhs(*ctx->model, *ctx->references,
                   std::span<const double>(N_VGetArrayPointer(y), size),
-                  std::span<double>(N_VGetArrayPointer(ydot), size), ctx->workspace);
+                  std::span<double>(N_VGetArrayPointer(ydot), size), ctx->workspace.span());
+  return 0;
+}
+
+// z = sum_i c_i X_i, one pass over memory. The serial N_Vector's own "fused" operation makes
+// one pass per term (z is read and written nvec times); at 10^6 agents ERKStep's stage and
+// solution combinations then dominate the run. Here each block of z is accumulated in a local
+// buffer (in the same order, c_0 X_0 + c_1 X_1 + ..., so the values are those of SUNDIALS'
+// loop) and written once; blocks are independent, so the result does not depend on the
+// number of OpenMP threads. All X_i are read before z's block is written (z may alias any).
+int linear_combination(int nvec, sunrealtype* c, N_Vector* X, N_Vector z) {
+  const auto n = static_cast<std::ptrdiff_t>(N_VGetLength_Serial(z));
+  double* zd = N_VGetArrayPointer(z);
+  constexpr std::ptrdiff_t kBlock = 512;
+  const std::ptrdiff_t blocks = (n + kBlock - 1) / kBlock;
+  constexpr int kMaxVec = 32;
+  if (nvec < 1) return -1;
+  if (nvec > kMaxVec) {
+    // Not used by the explicit tables (at most 14 terms); the reference loop.
+    std::vector<double> tmp(static_cast<std::size_t>(n));
+    const double* x0 = N_VGetArrayPointer(X[0]);
+    for (std::ptrdiff_t j = 0; j < n; ++j) tmp[static_cast<std::size_t>(j)] = c[0] * x0[j];
+    for (int i = 1; i < nvec; ++i) {
+      const double* xi = N_VGetArrayPointer(X[i]);
+      for (std::ptrdiff_t j = 0; j < n; ++j) tmp[static_cast<std::size_t>(j)] += c[i] * xi[j];
+    }
+    std::copy(tmp.begin(), tmp.end(), zd);
+    return 0;
+  }
+  const double* xs[kMaxVec];
+  for (int i = 0; i < nvec; ++i) xs[i] = N_VGetArrayPointer(X[i]);
+  [[maybe_unused]] const bool parallel = n >= 100000;
+#ifdef _OPENMP
+#pragma omp parallel for schedule(static) if (parallel)
+#endif
+  for (std::ptrdiff_t b = 0; b < blocks; ++b) {
+    const std::ptrdiff_t lo = b * kBlock;
+    const std::ptrdiff_t len = std::min(kBlock, n - lo);
+    double acc[kBlock];
+    const double* x0 = xs[0] + lo;
+    const double c0 = c[0];
+    for (std::ptrdiff_t j = 0; j < len; ++j) acc[j] = c0 * x0[j];
+    for (int i = 1; i < nvec; ++i) {
+      const double* xi = xs[i] + lo;
+      const double ci = c[i];
+      for (std::ptrdiff_t j = 0; j < len; ++j) acc[j] += ci * xi[j];
+    }
+    std::copy(acc, acc + len, zd + lo);
+  }
   return 0;
 }
 
@@ -134,24 +207,55 @@ void SimulationOptions::validate(NodeIndex num_agents) const {
   }
 }
 
-ObjectiveMeasures measure_objectives(const ClosedLoopModel& model, std::span<const double> x,
-                                     std::span<const double> voltage_target) {
+namespace {
+
+// One pass over the state: the objective measures, max |x|, finiteness and the first agent
+// with SoC outside [0, 1] (-1 if none).
+struct StateScan {
+  ObjectiveMeasures measures{};
+  double max_abs = 0.0;
+  bool finite = true;
+  NodeIndex soc_excursion = -1;
+};
+
+StateScan scan_state(const ClosedLoopModel& model, std::span<const double> x,
+                     std::span<const double> voltage_target) {
   const auto n = static_cast<std::size_t>(model.num_agents());
+  const double* vn = x.data();
+  const double* xq = x.data() + n;
+  const double* xe = x.data() + 2 * n;
+  const double* xp = x.data() + 3 * n;
+  const AgentParameters* agents = model.agents.data();
+  const double* target = voltage_target.data();
   double v_err = 0.0;
   double kq_lo = INFINITY, kq_hi = -INFINITY, e_lo = INFINITY, e_hi = -INFINITY;
   double kp_lo = INFINITY, kp_hi = -INFINITY;
+  double max_abs = 0.0;
+  bool finite = true;
+  NodeIndex soc_excursion = -1;
   for (std::size_t i = 0; i < n; ++i) {
-    const auto& a = model.agents[i];
-    const double v = x[i] - a.droop_q * x[n + i];
-    v_err = std::max(v_err, std::abs(v - voltage_target[i]));
-    const double kq = a.droop_q * x[n + i];
-    const double e = x[2 * n + i];
-    const double kp = a.inv_capacity * x[3 * n + i];
+    const auto& a = agents[i];
+    const double q = xq[i], e = xe[i], p = xp[i];
+    const double v = vn[i] - a.droop_q * q;
+    v_err = std::max(v_err, std::abs(v - target[i]));
+    const double kq = a.droop_q * q;
+    const double kp = a.inv_capacity * p;
     kq_lo = std::min(kq_lo, kq), kq_hi = std::max(kq_hi, kq);
     e_lo = std::min(e_lo, e), e_hi = std::max(e_hi, e);
     kp_lo = std::min(kp_lo, kp), kp_hi = std::max(kp_hi, kp);
+    max_abs = std::max({max_abs, std::abs(vn[i]), std::abs(q), std::abs(e), std::abs(p)});
+    finite = finite && std::isfinite(vn[i]) && std::isfinite(q) && std::isfinite(e) &&
+             std::isfinite(p);
+    if (soc_excursion < 0 && (e < 0.0 || e > 1.0)) soc_excursion = static_cast<NodeIndex>(i);
   }
-  return {v_err, kq_hi - kq_lo, e_hi - e_lo, kp_hi - kp_lo};
+  return {{v_err, kq_hi - kq_lo, e_hi - e_lo, kp_hi - kp_lo}, max_abs, finite, soc_excursion};
+}
+
+}  // namespace
+
+ObjectiveMeasures measure_objectives(const ClosedLoopModel& model, std::span<const double> x,
+                                     std::span<const double> voltage_target) {
+  return scan_state(model, x, voltage_target).measures;
 }
 
 void apply_load_event(const ClosedLoopModel& model, const Event& event, std::span<double> x) {
@@ -177,9 +281,12 @@ SimulationResult simulate(const ClosedLoopModel& model, std::span<const double> 
   }
 
   SimulationResult result;
-  result.recorded = options.record;
-  if (result.recorded.empty()) {
-    for (NodeIndex i = 0; i < n; ++i) result.recorded.push_back(i);
+  if (!options.record_none) {
+    result.recorded = options.record;
+    if (result.recorded.empty()) {
+      result.recorded.resize(nu);
+      for (NodeIndex i = 0; i < n; ++i) result.recorded[static_cast<std::size_t>(i)] = i;
+    }
   }
   std::vector<Event> events = options.events;
   std::stable_sort(events.begin(), events.end(),
@@ -220,28 +327,26 @@ SimulationResult simulate(const ClosedLoopModel& model, std::span<const double> 
     return any;
   };
 
-  auto record = [&](double t) {
-    const ObjectiveMeasures m = measure_objectives(model, x, target);
+  // Samples the state at t; `scan` is scan_state(model, x, target) at this state.
+  auto record = [&](double t, const StateScan& scan) {
+    const ObjectiveMeasures& m = scan.measures;
     track_v.sample(t, m.voltage_error, last_event_time);
     track_q.sample(t, m.reactive_spread, last_event_time);
     track_e.sample(t, m.soc_spread, last_event_time);
     track_p.sample(t, m.active_spread, last_event_time);
-    if (!result.soc_out_of_range) {
-      for (std::size_t i = 0; i < nu; ++i) {
-        const double e = x[2 * nu + i];
-        if (e < 0.0 || e > 1.0) {
-          result.soc_out_of_range = SocExcursion{static_cast<NodeIndex>(i), t, e};
-          break;
-        }
-      }
+    if (!result.soc_out_of_range && scan.soc_excursion >= 0) {
+      result.soc_out_of_range =
+          SocExcursion{scan.soc_excursion, t, x[2 * nu + static_cast<std::size_t>(scan.soc_excursion)]};
     }
     std::vector<double> row;
-    row.reserve(5 * result.recorded.size());
-    for (NodeIndex i : result.recorded) row.push_back(x[static_cast<std::size_t>(i)] - model.agents[static_cast<std::size_t>(i)].droop_q * x[nu + static_cast<std::size_t>(i)]);
-    for (NodeIndex i : result.recorded) row.push_back(x[nu + static_cast<std::size_t>(i)]);
-    for (NodeIndex i : result.recorded) row.push_back(x[static_cast<std::size_t>(i)]);
-    for (NodeIndex i : result.recorded) row.push_back(x[2 * nu + static_cast<std::size_t>(i)]);
-    for (NodeIndex i : result.recorded) row.push_back(x[3 * nu + static_cast<std::size_t>(i)]);
+    if (!result.recorded.empty()) {
+      row.reserve(5 * result.recorded.size());
+      for (NodeIndex i : result.recorded) row.push_back(x[static_cast<std::size_t>(i)] - model.agents[static_cast<std::size_t>(i)].droop_q * x[nu + static_cast<std::size_t>(i)]);
+      for (NodeIndex i : result.recorded) row.push_back(x[nu + static_cast<std::size_t>(i)]);
+      for (NodeIndex i : result.recorded) row.push_back(x[static_cast<std::size_t>(i)]);
+      for (NodeIndex i : result.recorded) row.push_back(x[2 * nu + static_cast<std::size_t>(i)]);
+      for (NodeIndex i : result.recorded) row.push_back(x[3 * nu + static_cast<std::size_t>(i)]);
+    }
     result.times.push_back(t);
     result.rows.push_back(std::move(row));
   };
@@ -255,10 +360,18 @@ SimulationResult simulate(const ClosedLoopModel& model, std::span<const double> 
   std::unique_ptr<std::remove_pointer_t<SUNContext>, SunContextDeleter> sun_ctx(raw_ctx);
   std::unique_ptr<std::remove_pointer_t<N_Vector>, NVectorDeleter> y(
       N_VMake_Serial(static_cast<sunindextype>(x.size()), x.data(), raw_ctx));
-  RhsContext rhs_ctx{&model, &references, std::vector<double>(2 * nu)};
+  if (!y) {
+    result.failure = "N_VMake_Serial failed";
+    return result;
+  }
+  // Fused vector operations: a stage's y + h sum_j a_ij k_j is one pass over memory instead of
+  // one scale plus one axpy per term (at 10^6 agents the vector algebra is memory bound).
+  N_VEnableFusedOps_Serial(y.get(), SUNTRUE);
+  y->ops->nvlinearcombination = linear_combination;  // cloned into every ERKStep vector
+  RhsContext rhs_ctx{&model, &references, HugeBuffer(rhs_workspace_size(model))};
 
   apply_events_until(0.0);
-  record(0.0);
+  record(0.0, scan_state(model, x, target));
   std::unique_ptr<void, ErkDeleter> mem(ERKStepCreate(arkode_rhs, 0.0, y.get(), raw_ctx));
   ERKStepSStolerances(mem.get(), options.solver.rtol, options.solver.atol);
   ERKStepSetTableNum(mem.get(), erk_tables().at(options.solver.method));
@@ -310,18 +423,13 @@ SimulationResult simulate(const ClosedLoopModel& model, std::span<const double> 
       }
       t = t_out;
     }
-    double max_abs = 0.0;
-    bool finite = true;
-    for (double v : x) {
-      finite = finite && std::isfinite(v);
-      max_abs = std::max(max_abs, std::abs(v));
-    }
-    if (!finite || max_abs > options.divergence_limit) {
+    const StateScan scan = scan_state(model, x, target);
+    if (!scan.finite || scan.max_abs > options.divergence_limit) {
       result.diverged = true;
-      result.failure = "state diverged (max |x| = " + num(max_abs) + " > " + num(options.divergence_limit) + ") at t = " + num(t);
+      result.failure = "state diverged (max |x| = " + num(scan.max_abs) + " > " + num(options.divergence_limit) + ") at t = " + num(t);
       break;
     }
-    record(t);
+    record(t, scan);
   }
   long steps = 0, nfe = 0;
   ERKStepGetNumSteps(mem.get(), &steps);

@@ -4,7 +4,11 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
+#include <cmath>
+#include <numeric>
 #include <random>
+#include <unordered_set>
 
 #include "perron/error.hpp"
 #include "test_support.hpp"
@@ -14,8 +18,30 @@ namespace {
 
 using testing::dense;
 
+// A random strongly connected graph without the dense n x n bookkeeping of
+// testing::random_strong_graph (for large n): a random cycle plus `extra` random links.
+Graph large_random_graph(int n, int extra, std::mt19937_64& rng) {
+  std::vector<NodeIndex> order(static_cast<std::size_t>(n));
+  std::iota(order.begin(), order.end(), 0);
+  std::shuffle(order.begin(), order.end(), rng);
+  std::unordered_set<std::uint64_t> seen;
+  std::vector<Link> links;
+  auto add = [&](NodeIndex s, NodeIndex t) {
+    if (s == t) return;
+    if (seen.insert((static_cast<std::uint64_t>(s) << 32) | static_cast<std::uint32_t>(t)).second)
+      links.push_back({s, t});
+  };
+  for (int k = 0; k < n; ++k)
+    add(order[static_cast<std::size_t>(k)], order[static_cast<std::size_t>((k + 1) % n)]);
+  std::uniform_int_distribution<NodeIndex> pick(0, n - 1);
+  for (int k = 0; k < extra; ++k) add(pick(rng), pick(rng));
+  std::vector<std::string> ids;
+  for (int i = 0; i < n; ++i) ids.push_back(std::to_string(i));
+  return Graph::from_links(ids, links);
+}
+
 ClosedLoopModel random_model(int n, std::mt19937_64& rng, int leaders = 1) {
-  Graph g = testing::random_strong_graph(n, 2 * n, rng);
+  Graph g = n > 2000 ? large_random_graph(n, 2 * n, rng) : testing::random_strong_graph(n, 2 * n, rng);
   std::uniform_real_distribution<double> u(0.3, 1.5);
   std::vector<AgentParameters> agents(static_cast<std::size_t>(n));
   for (int i = 0; i < n; ++i) {
@@ -49,6 +75,102 @@ TEST(ClosedLoop, VectorisedEqualsAgentwiseOnRandomStates) {
     closed_loop_rhs_agentwise(m, refs, x, b);
     for (std::size_t k = 0; k < x.size(); ++k)
       EXPECT_NEAR(a[k], b[k], 1e-13) << "trial " << trial << " k " << k;
+  }
+}
+
+// The structured path ((v_i/s_i) sum_j v_j m_j from interleaved scaled messages) equals the
+// general weighted path and the agent-level path to 1e-13 relative, on random graphs and states.
+TEST(ClosedLoop, StructuredEqualsWeightedAndAgentwise) {
+  std::mt19937_64 rng(424242);
+  for (int trial = 0; trial < 40; ++trial) {
+    const ClosedLoopModel m = random_model(3 + 2 * trial, rng, 1 + trial % 4);
+    ASSERT_TRUE(m.structured);
+    const auto n = static_cast<std::size_t>(m.num_agents());
+    ASSERT_EQ(m.row_scales.size(), n);
+    ASSERT_EQ(m.message_scales.size(), n);
+    const auto refs = model_references(m);
+    std::vector<double> x = random_state(m, rng);
+    // Large-magnitude states too (relative, not absolute, agreement).
+    if (trial % 2 == 1)
+      for (double& v : x) v *= 1e3;
+    std::vector<double> fast(x.size()), general(x.size()), agentwise(x.size());
+    std::vector<double> work(rhs_workspace_size(m));
+    closed_loop_rhs(m, refs, x, fast, work);
+    closed_loop_rhs_weighted(m, refs, x, general, work);
+    ClosedLoopModel g = m;
+    g.structured = false;
+    closed_loop_rhs_agentwise(g, refs, x, agentwise);
+    // The scale of the terms that cancel in each derivative.
+    double scale = 0.0;
+    for (double v : x) scale = std::max(scale, std::abs(v));
+    for (const auto& a : m.agents)
+      scale = std::max(scale, std::abs(m.gains.soc_reference) / a.inv_capacity);
+    const double gain = std::max({m.gains.k_voltage, m.gains.k_reactive, m.gains.k_power,
+                                  m.gains.k_energy, 1.0}) *
+                        10.0;
+    for (std::size_t k = 0; k < x.size(); ++k) {
+      const double tol = 1e-13 * std::max(std::abs(general[k]), gain * scale);
+      EXPECT_NEAR(fast[k], general[k], tol) << "trial " << trial << " k " << k;
+      EXPECT_NEAR(fast[k], agentwise[k], tol) << "trial " << trial << " k " << k;
+    }
+    // A too-small workspace (2n, the general path's) still gives the same result.
+    std::vector<double> small_work(2 * n), fast2(x.size());
+    closed_loop_rhs(m, refs, x, fast2, small_work);
+    EXPECT_EQ(fast, fast2);
+  }
+}
+
+// Weights without the closed-form structure: assemble_closed_loop + enable_structured_path
+// refuses them, and the model keeps the general weighted path.
+TEST(ClosedLoop, NonClosedFormWeightsUseGeneralPath) {
+  std::mt19937_64 rng(31);
+  const ClosedLoopModel m = random_model(15, rng, 2);
+  WeightDesign dv = m.voltage_design;
+  std::uniform_real_distribution<double> u(0.9, 1.1);
+  for (double& w : dv.weights) w *= u(rng);
+  ClosedLoopModel other = assemble_closed_loop(m.graph, m.agents, m.gains, m.spectral_radius, dv,
+                                               m.reactive_design, m.power_design);
+  EXPECT_FALSE(other.structured);
+  EXPECT_FALSE(enable_structured_path(other));
+  EXPECT_FALSE(other.structured);
+  const auto refs = model_references(other);
+  const auto x = random_state(other, rng);
+  std::vector<double> a(x.size()), b(x.size()), work(rhs_workspace_size(other));
+  closed_loop_rhs(other, refs, x, a, work);
+  closed_loop_rhs_agentwise(other, refs, x, b);
+  for (std::size_t k = 0; k < x.size(); ++k) EXPECT_NEAR(a[k], b[k], 1e-13) << k;
+  // The unperturbed designs are accepted.
+  ClosedLoopModel same = assemble_closed_loop(m.graph, m.agents, m.gains, m.spectral_radius,
+                                              m.voltage_design, m.reactive_design, m.power_design);
+  EXPECT_FALSE(same.structured);
+  EXPECT_TRUE(enable_structured_path(same));
+  EXPECT_TRUE(same.structured);
+  // Bad designs are input errors.
+  WeightDesign bad = m.power_design;
+  bad.weights.pop_back();
+  EXPECT_THROW(assemble_closed_loop(m.graph, m.agents, m.gains, m.spectral_radius,
+                                    m.voltage_design, m.reactive_design, bad),
+               InputError);
+}
+
+// Bitwise identical results for any thread count (each row summed by one thread, in order).
+TEST(ClosedLoop, ResultIndependentOfThreadCount) {
+  std::mt19937_64 rng(2024);
+  ClosedLoopModel m = random_model(30000, rng, 5);
+  const auto refs = model_references(m);
+  const auto x = random_state(m, rng);
+  std::vector<double> work(rhs_workspace_size(m));
+  for (bool structured : {true, false}) {
+    m.structured = structured;
+    std::vector<double> one(x.size()), two(x.size()), three(x.size());
+    m.threads = 1;
+    closed_loop_rhs(m, refs, x, one, work);
+    m.threads = 2;
+    closed_loop_rhs(m, refs, x, two, work);
+    m.threads = 3;
+    closed_loop_rhs(m, refs, x, three, work);
+    EXPECT_EQ(one, two) << "structured " << structured;
+    EXPECT_EQ(one, three) << "structured " << structured;
   }
 }
 

@@ -27,6 +27,9 @@ struct SimulationOptions {
   SolverOptions solver;
   std::vector<Event> events;        // any order; applied in time order
   std::vector<NodeIndex> record;    // agents whose traces are kept; empty: all
+  // Keep no trace at all (times are still kept, rows are empty; objectives are still tracked).
+  // Takes precedence over `record`. For large runs and benchmarks.
+  bool record_none = false;
   // Divergence guard for --allow-unstable runs: stop when any |x| exceeds this.
   double divergence_limit = 1e6;
   void validate(NodeIndex num_agents) const;

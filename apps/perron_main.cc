@@ -20,6 +20,7 @@
 #include "perron/generators.hpp"
 #include "perron/graph_io.hpp"
 #include "perron/perron_root.hpp"
+#include "perron/pipeline_bench.hpp"
 #include "perron/plotting.hpp"
 #include "perron/report.hpp"
 #include "perron/scenario.hpp"
@@ -320,6 +321,12 @@ int run_generate(const GenerateArgs& args) {
   return 0;
 }
 
+int run_bench(const perron::PipelineBenchOptions& options) {
+  const perron::PipelineBenchReport report = perron::run_pipeline_bench(options);
+  write_stdout(perron::pipeline_bench_json(report) + "\n");
+  return 0;
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -374,6 +381,18 @@ int main(int argc, char** argv) {
   generate->add_flag("--scenario", ga.scenario, "Also write agents.csv and scenario.toml for `perron simulate`");
   generate->add_option("--duration", ga.duration, "Horizon of the generated scenario (s)")->capture_default_str();
 
+  perron::PipelineBenchOptions ba;
+  auto* bench = app.add_subcommand("bench", "Time the pipeline in memory on a generated graph (JSON on stdout)");
+  bench->add_option("--family", ba.family, "random, ring, feeder or small-world")->capture_default_str();
+  bench->add_option("--nodes", ba.nodes, "Number of agents")->capture_default_str();
+  bench->add_option("--degree", ba.degree, "Out-degree")->capture_default_str();
+  bench->add_option("--seed", ba.seed, "Random seed")->capture_default_str();
+  bench->add_option("--duration", ba.duration, "Simulated seconds (0 skips the simulation)")->capture_default_str();
+  bench->add_option("--rtol", ba.rtol, "Relative tolerance")->capture_default_str();
+  bench->add_option("--atol", ba.atol, "Absolute tolerance")->capture_default_str();
+  bench->add_option("--repetitions", ba.repetitions, "Runs per stage (the median is reported)")->capture_default_str();
+  bench->add_option("--method", ba.method, "ARKODE explicit table")->capture_default_str();
+
   try {
     app.parse(argc, argv);
   } catch (const CLI::CallForHelp& e) {
@@ -392,6 +411,7 @@ int main(int argc, char** argv) {
     if (*centrality) return run_centrality(centrality_graph);
     if (*analyze) return run_analyze(an);
     if (*generate) return run_generate(ga);
+    if (*bench) return run_bench(ba);
   } catch (const perron::InputError& e) {
     std::cerr << "perron: error: " << e.located() << "\n";
     return kExitInput;

@@ -6,6 +6,8 @@
 #include <unistd.h>
 
 #include <CLI/CLI.hpp>
+#include <algorithm>
+#include <chrono>
 #include <cstdio>
 #include <filesystem>
 #include <iostream>
@@ -76,6 +78,7 @@ std::optional<std::string> instability(const perron::ModelStability& st, const p
         "use k_power > {:.6g} (for k_energy = {:g}, time_scale = {:g}) or pass --allow-unstable",
         st.soc.gain_ratio, *st.soc.gain_bound, *st.soc.min_power_gain, g.k_energy, g.time_scale);
   }
+  if (!st.spectra_computed) return std::nullopt;  // second-order condition unverified at this size
   if (!st.soc.closed_loop.stable) return fmt::format("SoC/active-power loop is not stable (spectral abscissa {})", st.soc.closed_loop.spectral_abscissa);
   return std::nullopt;
 }
@@ -92,20 +95,65 @@ struct SimulateArgs {
   bool no_plots = false;
   bool allow_unstable = false;
   bool quiet = false;
+  std::vector<std::string> record;  // overrides [output] record
+  int record_every = 0;             // record agents 0, K, 2K, ...
+};
+
+// A progress bar on stderr for long runs: only when stderr is a terminal, not --quiet, and the
+// run has taken more than two seconds; redrawn at most five times a second.
+class ProgressBar {
+ public:
+  ProgressBar(double duration, bool enabled) : duration_(duration), enabled_(enabled && ::isatty(2)) {}
+  ~ProgressBar() {
+    if (drawn_) std::cerr << "\r" << std::string(60, ' ') << "\r" << std::flush;
+  }
+  void update(double t) {
+    if (!enabled_) return;
+    const auto now = std::chrono::steady_clock::now();
+    const double elapsed = std::chrono::duration<double>(now - start_).count();
+    if (elapsed < 2.0 || std::chrono::duration<double>(now - last_).count() < 0.2) return;
+    last_ = now;
+    drawn_ = true;
+    const double f = std::clamp(t / duration_, 0.0, 1.0);
+    const int filled = static_cast<int>(f * 30);
+    std::cerr << fmt::format("\rperron: [{}{}] {:5.1f}% t = {:g} s", std::string(static_cast<std::size_t>(filled), '#'),
+                             std::string(static_cast<std::size_t>(30 - filled), '.'), 100 * f, t)
+              << std::flush;
+  }
+
+ private:
+  double duration_;
+  bool enabled_;
+  bool drawn_ = false;
+  std::chrono::steady_clock::time_point start_ = std::chrono::steady_clock::now(), last_ = start_;
 };
 
 int run_simulate(const SimulateArgs& args) {
-  const perron::Scenario scenario = args.scenario.empty()
-                                        ? perron::parse_scenario(perron::paper_case_toml(), "paper_case.toml (built in)")
-                                        : perron::load_scenario(args.scenario);
+  perron::Scenario scenario = args.scenario.empty()
+                                  ? perron::parse_scenario(perron::paper_case_toml(), "paper_case.toml (built in)")
+                                  : perron::load_scenario(args.scenario);
+  if (!args.record.empty() && args.record_every > 0) throw perron::InputError("give --record or --record-every, not both");
+  if (!args.record.empty()) scenario.record = args.record;
+  if (args.record_every < 0) throw perron::InputError(fmt::format("--record-every must be >= 1, got {}", args.record_every));
   const perron::ClosedLoopModel model = perron::scenario_model(scenario);
   const perron::ModelStability stability = perron::analyze_model(model);
+  if (!stability.spectra_computed && !args.quiet) {
+    std::cerr << fmt::format("perron: warning: {} agents: spectra not computed (above {}); the first-order loops are "
+                             "stable by theorem, the second-order gain condition is not verified\n",
+                             model.num_agents(), perron::kDenseSpectrumMaxNodes);
+  }
   if (auto why = instability(stability, scenario.gains)) {
     if (!args.allow_unstable) throw perron::InputError(*why, scenario.file);
     if (!args.quiet) std::cerr << "perron: warning: " << *why << " — simulating anyway (--allow-unstable)\n";
   }
-  const perron::SimulationResult result =
-      perron::simulate(model, perron::initial_state(scenario, model), perron::scenario_options(scenario, model));
+  perron::SimulationOptions options = perron::scenario_options(scenario, model);
+  if (args.record_every > 0) {
+    options.record.clear();
+    for (perron::NodeIndex i = 0; i < model.num_agents(); i += args.record_every) options.record.push_back(i);
+  }
+  ProgressBar progress(options.duration, !args.quiet);
+  options.on_sample = [&progress](double t) { progress.update(t); };
+  const perron::SimulationResult result = perron::simulate(model, perron::initial_state(scenario, model), options);
 
   const fs::path out(args.out);
   std::error_code ec;
@@ -241,6 +289,11 @@ int run_analyze(const AnalyzeArgs& args) {
     }
     const perron::Graph graph = perron::read_graph(args.graph);
     perron::require_strongly_connected(graph, args.graph);
+    if (graph.num_nodes() > perron::kDenseSpectrumMaxNodes) {
+      throw perron::InputError(fmt::format("analyze computes whole spectra and is limited to {} agents (this graph has {})",
+                                           perron::kDenseSpectrumMaxNodes, graph.num_nodes()),
+                               args.graph);
+    }
     const std::vector<double> target = perron::read_node_values(args.target, graph);
     const perron::PerronResult rho = perron::perron_root(graph);
     const perron::WeightDesign d = perron::design_weights(graph, target, rho.root);
@@ -343,7 +396,10 @@ int main(int argc, char** argv) {
   simulate->add_option("--out", sim.out, "Output directory (timeseries.csv, summary.json, figures/)")->capture_default_str();
   simulate->add_flag("--no-plots", sim.no_plots, "Do not draw figures");
   simulate->add_flag("--allow-unstable", sim.allow_unstable, "Simulate even when the gains make a loop unstable");
-  simulate->add_flag("--quiet", sim.quiet, "No progress or summary line on stderr");
+  simulate->add_flag("--quiet", sim.quiet, "No progress bar, warnings or summary line on stderr");
+  simulate->add_option("--record", sim.record, "Agents whose traces are written (comma-separated ids; default: [output] record, else all)")
+      ->delimiter(',');
+  simulate->add_option("--record-every", sim.record_every, "Write the traces of every K-th agent (0, K, 2K, ...)");
 
   WeightsArgs wa;
   auto* weights = app.add_subcommand("weights", "Design link weights with a prescribed Perron vector (Lemma 1)");

@@ -2,6 +2,7 @@
 
 #include <charconv>
 #include <cmath>
+#include <limits>
 #include <nlohmann/json.hpp>
 
 #include "perron/error.hpp"
@@ -40,6 +41,18 @@ nlohmann::json objective(const ObjectiveSummary& o, const char* measure_name) {
 
 ModelStability analyze_model(const ClosedLoopModel& m) {
   ModelStability s;
+  if (m.num_agents() > kDenseSpectrumMaxNodes) {
+    s.spectra_computed = false;
+    for (LoopSpectrum* l : {&s.voltage, &s.reactive, &s.soc.closed_loop}) {
+      l->spectral_abscissa = l->decay_rate = std::numeric_limits<double>::quiet_NaN();
+      l->complete = false;
+    }
+    s.voltage.stable = s.reactive.stable = true;  // by the M-matrix / Perron-Frobenius theorems
+    s.reactive.structural_zero_modes = 1;
+    s.soc.closed_loop.structural_zero_modes = 2;
+    s.soc.gain_ratio = m.gains.k_power * m.gains.k_power * m.gains.time_scale / m.gains.k_energy;
+    return s;
+  }
   std::vector<double> pinning(m.agents.size());
   for (std::size_t i = 0; i < pinning.size(); ++i) pinning[i] = m.agents[i].pinning_gain;
   s.voltage = analyze_first_order({&m.graph, m.voltage_design.weights, m.voltage_design.eigenvalue,
@@ -112,6 +125,7 @@ std::string summary_json(const Scenario& scenario, const ClosedLoopModel& model,
   s["min_power_gain"] = optional_number(st.soc.min_power_gain);
   s["gain_condition_holds"] = st.soc.condition_holds ? json(*st.soc.condition_holds) : json();
   s["spectrum_complete"] = st.voltage.complete && st.reactive.complete && st.soc.closed_loop.complete;
+  s["spectra_computed"] = st.spectra_computed;
   j["stability"] = s;
   j["run"] = {{"completed", result.completed},
               {"diverged", result.diverged},
@@ -163,7 +177,11 @@ SimulationOptions scenario_options(const Scenario& scenario, const ClosedLoopMod
     ev.value = e.value;
     o.events.push_back(ev);
   }
-  for (const auto& id : scenario.record) o.record.push_back(*model.graph.find(id));
+  for (const auto& id : scenario.record) {
+    const auto i = model.graph.find(id);
+    if (!i) throw InputError("unknown agent '" + id + "' to record", scenario.file);
+    o.record.push_back(*i);
+  }
   return o;
 }
 

@@ -349,6 +349,7 @@ SimulationResult simulate(const ClosedLoopModel& model, std::span<const double> 
     }
     result.times.push_back(t);
     result.rows.push_back(std::move(row));
+    if (options.on_sample) options.on_sample(t);
   };
 
   // SUNDIALS objects. The N_Vector wraps x's storage, so events edit x in place.

@@ -317,3 +317,20 @@ TEST_F(Cli, TableOneModesFromTheExamples) {
 }
 
 }  // namespace
+
+namespace {
+
+TEST_F(Cli, RecordSelectsTraces) {
+  const CliRun a = perron("simulate --no-plots --record B2,B4 --out " + (dir_ / "a").string());
+  ASSERT_EQ(a.code, 0) << a.err;
+  std::string csv = perron::read_file(dir_ / "a" / "timeseries.csv");
+  EXPECT_EQ(csv.substr(0, csv.find('\n')), "time,V[B2],V[B4],Q[B2],Q[B4],Vn[B2],Vn[B4],E[B2],E[B4],P[B2],P[B4]");
+  // The objectives still cover every agent.
+  EXPECT_EQ(json::parse(perron::read_file(dir_ / "a" / "summary.json"))["voltage"]["final"].size(), 4u);
+  ASSERT_EQ(perron("simulate --no-plots --record-every 3 --out " + (dir_ / "b").string()).code, 0);
+  csv = perron::read_file(dir_ / "b" / "timeseries.csv");
+  EXPECT_EQ(csv.substr(0, csv.find(',', 12)), "time,V[B1],V[B4]");
+  expect_input_error(perron("simulate --no-plots --record B9 --out " + (dir_ / "c").string()), "", "unknown agent 'B9'");
+}
+
+}  // namespace

@@ -3,6 +3,7 @@
 // sparse right-hand side of closed_loop.hpp, integrated segment by segment between events,
 // sampled on a fixed output grid. Objectives are computed online for every agent, so large
 // runs need only record a few traces.
+#include <functional>
 #include <optional>
 #include <span>
 #include <string>
@@ -30,6 +31,8 @@ struct SimulationOptions {
   // Keep no trace at all (times are still kept, rows are empty; objectives are still tracked).
   // Takes precedence over `record`. For large runs and benchmarks.
   bool record_none = false;
+  // Called after every output sample with its time (progress reporting); may be empty.
+  std::function<void(double)> on_sample;
   // Divergence guard for --allow-unstable runs: stop when any |x| exceeds this.
   double divergence_limit = 1e6;
   void validate(NodeIndex num_agents) const;

@@ -20,33 +20,15 @@
 #include "perron/error.hpp"
 #include "perron/graph.hpp"
 
+#include "test_support.hpp"
+
 namespace perron {
 namespace {
 
-std::vector<std::string> make_ids(int n) {
-  std::vector<std::string> ids;
-  for (int i = 0; i < n; ++i) ids.push_back("a" + std::to_string(i));
-  return ids;
-}
+std::vector<std::string> make_ids(int n) { return testing::numbered_ids(n, "a"); }
 
-// Strongly connected by construction: a random Hamiltonian cycle plus `extra` random links.
 Graph random_strong_graph(int n, int extra, std::mt19937_64& rng) {
-  std::vector<NodeIndex> perm(static_cast<std::size_t>(n));
-  std::iota(perm.begin(), perm.end(), 0);
-  std::shuffle(perm.begin(), perm.end(), rng);
-  std::set<std::pair<NodeIndex, NodeIndex>> seen;
-  std::vector<Link> links;
-  for (int i = 0; i < n; ++i) {
-    const Link l{perm[static_cast<std::size_t>(i)], perm[static_cast<std::size_t>((i + 1) % n)]};
-    if (seen.insert({l.source, l.target}).second) links.push_back(l);
-  }
-  std::uniform_int_distribution<NodeIndex> node(0, n - 1);
-  const long long max_links = static_cast<long long>(n) * (n - 1);
-  for (int e = 0; e < extra && static_cast<long long>(links.size()) < max_links; ++e) {
-    const NodeIndex s = node(rng), t = node(rng);
-    if (s != t && seen.insert({s, t}).second) links.push_back({s, t});
-  }
-  return Graph::from_links(make_ids(n), links);
+  return testing::random_strong_graph(n, extra, rng, "a");
 }
 
 Graph ring(int n) {

@@ -167,7 +167,16 @@ ClosedLoopModel mode_model(std::vector<double> kappa, std::vector<double> pinnin
   return build_closed_loop(std::move(g), agents, gains);
 }
 
-SimulationResult run(const ClosedLoopModel& m, double duration, std::mt19937_64& rng) {
+// A horizon long enough for every loop to decay by e^-25 (< 1e-10), from the model's spectra.
+double settling_horizon(const ClosedLoopModel& m) {
+  const ModelStability st = analyze_model(m);
+  const double slowest = std::min({st.voltage.decay_rate, st.reactive.decay_rate, st.soc.closed_loop.decay_rate});
+  EXPECT_GT(slowest, 0.0);
+  return 25.0 / slowest;
+}
+
+SimulationResult run(const ClosedLoopModel& m, std::mt19937_64& rng) {
+  const double duration = settling_horizon(m);
   std::uniform_real_distribution<double> u(0.2, 0.9);
   std::vector<AgentState> states(static_cast<std::size_t>(m.num_agents()));
   for (auto& st : states) st = {u(rng) + 0.5, u(rng) - 0.5, u(rng), u(rng) - 0.5};
@@ -182,7 +191,7 @@ TEST(Simulator, ConsensusMode) {
   std::mt19937_64 rng(3);
   const ClosedLoopModel m = mode_model(std::vector<double>(8, 1.0), {1, 0, 0, 0, 0, 0, 0, 0},
                                        std::vector<double>(8, 1.02), rng);
-  const SimulationResult r = run(m, 60.0, rng);
+  const SimulationResult r = run(m, rng);
   ASSERT_TRUE(r.completed);
   for (double v : r.voltage.final_values) EXPECT_NEAR(v, 1.02, 1e-6);
 }
@@ -192,7 +201,7 @@ TEST(Simulator, MulticonsensusAndPrescribedSteadyState) {
   const std::vector<double> kappa{1.1, 0.95, 1.02, 1.05, 0.98, 1.0};
   const ClosedLoopModel m =
       mode_model(kappa, {0, 0, 1, 0, 0, 0}, std::vector<double>(6, 0.99), rng);
-  const SimulationResult r = run(m, 60.0, rng);
+  const SimulationResult r = run(m, rng);
   ASSERT_TRUE(r.completed);
   for (int i = 0; i < 6; ++i)
     EXPECT_NEAR(r.voltage.final_values[static_cast<std::size_t>(i)],
@@ -206,7 +215,7 @@ TEST(Simulator, ContainmentMode) {
   std::mt19937_64 rng(5);
   const ClosedLoopModel m = mode_model(std::vector<double>(7, 1.0), {1, 0, 0, 1, 0, 1, 0},
                                        {0.97, 1, 1, 1.03, 1, 1.0, 1}, rng);
-  const SimulationResult r = run(m, 80.0, rng);
+  const SimulationResult r = run(m, rng);
   ASSERT_TRUE(r.completed);
   for (double v : r.voltage.final_values) {
     EXPECT_GE(v, 0.97 - 1e-6);

@@ -4,6 +4,7 @@
 #include <algorithm>
 #include <numeric>
 #include <random>
+#include <set>
 #include <string>
 #include <vector>
 
@@ -11,24 +12,32 @@
 
 namespace perron::testing {
 
-// A random strongly connected digraph: a random Hamiltonian cycle plus `extra` random links.
-inline Graph random_strong_graph(int n, int extra, std::mt19937_64& rng) {
-  std::vector<NodeIndex> order(static_cast<std::size_t>(n));
-  std::iota(order.begin(), order.end(), 0);
-  std::shuffle(order.begin(), order.end(), rng);
-  std::vector<Link> links;
-  std::vector<std::vector<char>> present(static_cast<std::size_t>(n), std::vector<char>(static_cast<std::size_t>(n), 0));
-  auto add = [&](NodeIndex s, NodeIndex t) {
-    if (s == t || present[static_cast<std::size_t>(s)][static_cast<std::size_t>(t)]) return;
-    present[static_cast<std::size_t>(s)][static_cast<std::size_t>(t)] = 1;
-    links.push_back({s, t});
-  };
-  for (int k = 0; k < n; ++k) add(order[static_cast<std::size_t>(k)], order[static_cast<std::size_t>((k + 1) % n)]);
-  std::uniform_int_distribution<NodeIndex> pick(0, n - 1);
-  for (int k = 0; k < extra; ++k) add(pick(rng), pick(rng));
+inline std::vector<std::string> numbered_ids(int n, const std::string& prefix = "a") {
   std::vector<std::string> ids;
-  for (int i = 0; i < n; ++i) ids.push_back("a" + std::to_string(i));
-  return Graph::from_links(ids, links);
+  ids.reserve(static_cast<std::size_t>(n));
+  for (int i = 0; i < n; ++i) ids.push_back(prefix + std::to_string(i));
+  return ids;
+}
+
+// A random strongly connected digraph: a random Hamiltonian cycle plus up to `extra` random
+// links (repeats and self-loops are drawn and dropped). Ids are prefix + index.
+inline Graph random_strong_graph(int n, int extra, std::mt19937_64& rng, const std::string& prefix = "a") {
+  std::vector<NodeIndex> perm(static_cast<std::size_t>(n));
+  std::iota(perm.begin(), perm.end(), 0);
+  std::shuffle(perm.begin(), perm.end(), rng);
+  std::set<std::pair<NodeIndex, NodeIndex>> seen;
+  std::vector<Link> links;
+  for (int i = 0; i < n; ++i) {
+    const Link l{perm[static_cast<std::size_t>(i)], perm[static_cast<std::size_t>((i + 1) % n)]};
+    if (seen.insert({l.source, l.target}).second) links.push_back(l);
+  }
+  std::uniform_int_distribution<NodeIndex> node(0, n - 1);
+  const long long max_links = static_cast<long long>(n) * (n - 1);
+  for (int e = 0; e < extra && static_cast<long long>(links.size()) < max_links; ++e) {
+    const NodeIndex s = node(rng), t = node(rng);
+    if (s != t && seen.insert({s, t}).second) links.push_back({s, t});
+  }
+  return Graph::from_links(numbered_ids(n, prefix), links);
 }
 
 // The 4-agent example of the theory notes: links 1->2, 2->3, 3->4, 4->1, 1->3.

@@ -24,32 +24,15 @@
 #include "perron/graph.hpp"
 #include "perron/perron_root.hpp"
 
+#include "test_support.hpp"
+
 namespace perron {
 namespace {
 
-std::vector<std::string> ids_for(int n) {
-  std::vector<std::string> ids;
-  for (int i = 0; i < n; ++i) ids.push_back("B" + std::to_string(i));
-  return ids;
-}
+std::vector<std::string> ids_for(int n) { return testing::numbered_ids(n, "B"); }
 
-// A random Hamiltonian cycle plus `extra` random links: strongly connected by construction.
 Graph strong_graph(int n, int extra, std::mt19937_64& rng) {
-  std::vector<NodeIndex> perm(static_cast<std::size_t>(n));
-  std::iota(perm.begin(), perm.end(), 0);
-  std::shuffle(perm.begin(), perm.end(), rng);
-  std::set<std::pair<NodeIndex, NodeIndex>> seen;
-  std::vector<Link> links;
-  for (int i = 0; i < n; ++i) {
-    const Link l{perm[static_cast<std::size_t>(i)], perm[static_cast<std::size_t>((i + 1) % n)]};
-    if (seen.insert({l.source, l.target}).second) links.push_back(l);
-  }
-  std::uniform_int_distribution<NodeIndex> node(0, n - 1);
-  for (int e = 0; e < extra; ++e) {
-    const NodeIndex s = node(rng), t = node(rng);
-    if (s != t && seen.insert({s, t}).second) links.push_back({s, t});
-  }
-  return Graph::from_links(ids_for(n), links);
+  return testing::random_strong_graph(n, extra, rng, "B");
 }
 
 // Targets spread over two decades (like 1/KQ for droop gains 0.1..10).

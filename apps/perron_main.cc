@@ -448,6 +448,8 @@ int main(int argc, char** argv) {
   bench->add_option("--atol", ba.atol, "Absolute tolerance")->capture_default_str();
   bench->add_option("--repetitions", ba.repetitions, "Runs per stage (the median is reported)")->capture_default_str();
   bench->add_option("--method", ba.method, "ARKODE explicit table")->capture_default_str();
+  bench->add_option("--controller", ba.controller, "Step-size controller: pid, pi or i (default: ARKODE's)");
+  bench->add_option("--error-bias", ba.error_bias, "ARKODE error bias, >= 1 (default: ARKODE's)");
 
   try {
     app.parse(argc, argv);

@@ -65,6 +65,8 @@ void PipelineBenchOptions::validate() const {
   s.rtol = rtol;
   s.atol = atol;
   s.method = method;
+  s.controller = controller;
+  s.error_bias = error_bias;
   s.validate();
   if (repetitions < 1) {
     throw InputError("repetitions must be >= 1, got " + std::to_string(repetitions));
@@ -168,6 +170,8 @@ PipelineBenchReport run_pipeline_bench(const PipelineBenchOptions& options) {
     sim.solver.rtol = options.rtol;
     sim.solver.atol = options.atol;
     sim.solver.method = options.method;
+    sim.solver.controller = options.controller;
+    sim.solver.error_bias = options.error_bias;
     SimulationResult result;
     report.simulate_s = timed(reps, [&] { result = simulate(model, x0, sim); });
     if (!result.completed) {

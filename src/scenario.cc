@@ -324,7 +324,9 @@ Scenario parse_scenario(std::string_view text, const std::string& file) {
   }
   if (const auto* t = subtable(root, "solver", file)) {
     TableReader r(*t, "[solver]", file);
-    r.allow_only({"rtol", "atol", "method", "max_steps"});
+    r.allow_only({"rtol", "atol", "method", "max_steps", "controller", "error_bias"});
+    s.solver.controller = r.string("controller");
+    s.solver.error_bias = r.number("error_bias");
     s.solver.rtol = r.positive("rtol", s.solver.rtol);
     s.solver.atol = r.positive("atol", s.solver.atol);
     s.solver.method = r.string("method").value_or(s.solver.method);

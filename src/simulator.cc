@@ -176,6 +176,12 @@ void SolverOptions::validate() const {
     throw InputError("solver.method '" + method + "' is not one of: " + names);
   }
   if (max_steps <= 0) throw InputError("solver.max_steps must be > 0, got " + std::to_string(max_steps));
+  if (controller && *controller != "pid" && *controller != "pi" && *controller != "i") {
+    throw InputError("solver.controller '" + *controller + "' is not one of: pid, pi, i");
+  }
+  if (error_bias && (!std::isfinite(*error_bias) || *error_bias < 1.0)) {
+    throw InputError("solver.error_bias must be >= 1, got " + num(*error_bias));
+  }
 }
 
 void SimulationOptions::validate(NodeIndex num_agents) const {
@@ -378,6 +384,11 @@ SimulationResult simulate(const ClosedLoopModel& model, std::span<const double> 
   ERKStepSetTableNum(mem.get(), erk_tables().at(options.solver.method));
   ERKStepSetUserData(mem.get(), &rhs_ctx);
   ERKStepSetMaxNumSteps(mem.get(), options.solver.max_steps);
+  if (const auto& c = options.solver.controller) {
+    // ARKODE's adaptivity methods: 0 PID, 1 PI, 2 I, with their default parameters.
+    ERKStepSetAdaptivityMethod(mem.get(), *c == "pid" ? 0 : *c == "pi" ? 1 : 2, 1, 0, nullptr);
+  }
+  if (options.solver.error_bias) ERKStepSetErrorBias(mem.get(), *options.solver.error_bias);
 
   const auto samples = static_cast<long>(std::floor(options.duration / options.output_interval + 1e-9));
   double t = 0.0;

@@ -98,6 +98,23 @@ TEST(Simulator, ArkodeAgreesWithMatrixExponentialAcrossEvents) {
   EXPECT_EQ(r.times.size(), 91u);
 }
 
+// The step-size controller changes the steps taken, not the solution (to the tolerance).
+TEST(Simulator, ControllerChoiceKeepsTheSolution) {
+  Scenario s = paper();
+  s.solver.rtol = 1e-9;
+  s.solver.atol = 1e-11;
+  const ClosedLoopModel m = scenario_model(s);
+  const auto a = simulate(m, initial_state(s, m), scenario_options(s, m));
+  s.solver.controller = "i";
+  s.solver.error_bias = 1.0;
+  const auto b = simulate(m, initial_state(s, m), scenario_options(s, m));
+  ASSERT_TRUE(a.completed && b.completed);
+  EXPECT_NE(a.steps, b.steps);
+  for (std::size_t r = 0; r < a.rows.size(); ++r) {
+    for (std::size_t c = 0; c < a.rows[r].size(); ++c) EXPECT_NEAR(a.rows[r][c], b.rows[r][c], 1e-7);
+  }
+}
+
 TEST(Simulator, PaperCaseReachesEveryObjective) {
   const Scenario s = paper();
   const ClosedLoopModel m = scenario_model(s);

@@ -4,6 +4,7 @@
 // closed-form kernel, no certificate) and simulate all loops, timing each stage. Each timing is
 // the median of `repetitions` runs (std::chrono::steady_clock); no I/O is timed or done.
 #include <cstdint>
+#include <optional>
 #include <string>
 
 #include "perron/types.hpp"
@@ -20,6 +21,8 @@ struct PipelineBenchOptions {
   double atol = 1e-9;
   int repetitions = 3;
   std::string method = "dormand-prince-7-4-5";  // an ARKODE explicit table (simulator.hpp)
+  std::optional<std::string> controller;         // SolverOptions::controller (empty: ARKODE's)
+  std::optional<double> error_bias;              // SolverOptions::error_bias (empty: ARKODE's)
   // Throws InputError naming the violated constraint.
   void validate() const;
 };

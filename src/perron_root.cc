@@ -74,6 +74,9 @@ constexpr double kPowerExtension = 5000;  // predicted power steps still preferr
 constexpr int kStagnationWindow = 500;    // stop when the best gap has not improved for this long
 
 // A on a CSR: (A x)_i = sum_{k in row i} vals[k] x[cols[k]]; vals empty means all ones.
+// Below this many rows a sweep is too short for threads to pay.
+constexpr std::size_t kParallelMinRows = 20000;
+
 struct Csr {
   NodeIndex n = 0;
   std::span<const LinkIndex> offsets;
@@ -211,9 +214,17 @@ class ReducedOperator {
       }
       src = w;
     }
+    // The sweep over C_0 is the whole cost on primitive graphs: rows are independent, and a max
+    // reduction is exact, so threads change nothing in the result.
     double mx = 0.0;
     const bool identity = c_.period == 1;  // then order[l] == l
-    for (std::size_t l = 0; l < n0; ++l) {
+    [[maybe_unused]] const bool parallel = n0 >= kParallelMinRows;
+    const auto count = static_cast<std::ptrdiff_t>(n0);
+#ifdef _OPENMP
+#pragma omp parallel for schedule(static) reduction(max : mx) if (parallel)
+#endif
+    for (std::ptrdiff_t ll = 0; ll < count; ++ll) {
+      const auto l = static_cast<std::size_t>(ll);
       const auto i = identity ? l : static_cast<std::size_t>(c_.order[l]);
       const double v = a_.row(src, i) * inv_fixed;
       y_out[l] = v;
@@ -221,7 +232,10 @@ class ReducedOperator {
     }
     if (normalise && mx > 0.0) {
       const double inv = 1.0 / mx;
-      for (std::size_t l = 0; l < n0; ++l) y_out[l] *= inv;
+#ifdef _OPENMP
+#pragma omp parallel for schedule(static) if (parallel)
+#endif
+      for (std::ptrdiff_t l = 0; l < count; ++l) y_out[l] *= inv;
       add_log(std::log(mx));
     }
     return log_scale + log_comp;
@@ -252,7 +266,13 @@ void power_iterate(const ReducedOperator& op, NodeIndex period, PowerState& s, d
     const double log_s = op.apply_normalised(s.u.data(), v.data());
     // CW bounds of B at u: (B u)_i / u_i = exp(log_s) v_i / u_i.
     double rmin = std::numeric_limits<double>::infinity(), rmax = 0.0;
-    for (std::size_t l = 0; l < v.size(); ++l) {
+    const auto count = static_cast<std::ptrdiff_t>(v.size());
+    [[maybe_unused]] const bool parallel = v.size() >= kParallelMinRows;
+#ifdef _OPENMP
+#pragma omp parallel for schedule(static) reduction(min : rmin) reduction(max : rmax) if (parallel)
+#endif
+    for (std::ptrdiff_t ll = 0; ll < count; ++ll) {
+      const auto l = static_cast<std::size_t>(ll);
       const double r = s.u[l] > 0.0 ? v[l] / s.u[l] : std::numeric_limits<double>::infinity();
       rmin = std::min(rmin, r);
       rmax = std::max(rmax, r);
@@ -490,7 +510,7 @@ void validate_input(const Graph& graph, std::span<const double> weights,
                                    link_name(graph, k), weights[k]));
     }
   }
-  require_strongly_connected(graph);
+  if (options.check_strong_connectivity) require_strongly_connected(graph);
 }
 
 }  // namespace

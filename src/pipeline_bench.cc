@@ -103,7 +103,14 @@ PipelineBenchReport run_pipeline_bench(const PipelineBenchOptions& options) {
   }
 
   PerronResult rho;
-  report.perron_root_s = timed(reps, [&] { rho = perron_root(graph); });
+  // The target: a certified relative Collatz-Wielandt gap of 1e-10.
+  PerronOptions perron_options;
+  perron_options.tolerance = 1e-10;
+  perron_options.check_strong_connectivity = false;  // established (and timed) by the scc stage
+  report.perron_root_s = timed(reps, [&] { rho = perron_root(graph, {}, perron_options); });
+  if (!rho.converged) {
+    throw std::runtime_error("perron_root did not reach the certified gap (" + std::to_string(rho.relative_gap()) + ")");
+  }
 
   // Fleet parameters, as in bench/peers/simulate_scipy.py: KQ = KP = 1/capacity (the
   // generated targets v), kappa = 1, Vr = 1, one leader (agent 0, b = 1).

@@ -60,8 +60,14 @@ void min_norm_weights(const Graph& graph, std::span<const double> target, double
                       std::span<double> weights_out) {
   const auto offsets = graph.row_offsets();
   const auto nbrs = graph.in_neighbours();
-  const auto n = static_cast<std::size_t>(graph.num_nodes());
-  for (std::size_t i = 0; i < n; ++i) {
+  const auto n = static_cast<std::ptrdiff_t>(graph.num_nodes());
+  // Rows are independent (each writes only its own links), so threads do not change the result.
+  [[maybe_unused]] const bool parallel = n >= 20000;
+#ifdef _OPENMP
+#pragma omp parallel for schedule(static) if (parallel)
+#endif
+  for (std::ptrdiff_t ii = 0; ii < n; ++ii) {
+    const auto i = static_cast<std::size_t>(ii);
     const auto b = static_cast<std::size_t>(offsets[i]);
     const auto e = static_cast<std::size_t>(offsets[i + 1]);
     double s = 0.0;  // s_i = sum_{j in N_i} v_j^2

@@ -412,3 +412,21 @@ TEST(PerronRoot, NonConvergenceIsAValueNotAnException) {
 
 }  // namespace
 }  // namespace perron
+
+namespace perron {
+namespace {
+
+// Skipping the connectivity check (for callers that established it) changes nothing else.
+TEST(PerronRoot, SkippingTheConnectivityCheckGivesTheSameResult) {
+  std::mt19937_64 rng(77);
+  const Graph g = testing::random_strong_graph(3000, 9000, rng);
+  PerronOptions unchecked;
+  unchecked.check_strong_connectivity = false;
+  const PerronResult a = perron_root(g), b = perron_root(g, {}, unchecked);
+  EXPECT_EQ(a.root, b.root);
+  EXPECT_EQ(a.vector, b.vector);
+  EXPECT_EQ(a.iterations, b.iterations);
+}
+
+}  // namespace
+}  // namespace perron

@@ -122,9 +122,13 @@ def main():
         r = peers.get(name)
         return None if r is None or r.get("skipped") else r.get(key)
 
+    # perron's design_weights_s covers the three loops (v = kappa, 1/KQ, 1/KP); the numpy peer
+    # designs one, so compare per loop.
+    per_loop = bench.get("design_weights_s")
+    per_loop = None if per_loop is None else per_loop / 3.0
     rows = [
         ("scc", bench.get("scc_s"), get("perron_root", "scc_s"), "scipy.sparse.csgraph.connected_components"),
-        ("weights", bench.get("design_weights_s"), get("weights", "design_weights_s"), "numpy closed form"),
+        ("weights/loop", per_loop, get("weights", "design_weights_s"), "numpy closed form (one loop)"),
         ("perron root", bench.get("perron_root_s"), get("perron_root", "perron_root_s"), "scipy eigs"),
         ("simulation", bench.get("simulate_s"), get("simulate", "simulate_s"), "solve_ivp RK45"),
     ]
@@ -133,7 +137,7 @@ def main():
         note = "numpy.linalg.pinv"
         if pinv and pinv.get("skipped"):
             note += f" (skipped: {pinv.get('reason')})"
-        rows.append(("weights (pinv)", bench.get("design_weights_s"), get("pinv", "pinv_s"), note))
+        rows.append(("weights (pinv)", per_loop, get("pinv", "pinv_s"), note))
 
     checks = {}
     peer_rho = get("perron_root", "rho")

@@ -17,6 +17,11 @@ namespace perron {
 struct PerronOptions {
   double tolerance = 1e-12;     // stop when (upper - lower) <= tolerance * upper
   int max_iterations = 200000;  // per method
+  // Set to false only when the caller has already established strong connectivity (e.g. from
+  // strongly_connected_components): the check costs an O(n + m) pass, a third of the solve on
+  // a well-mixing 10^6-agent graph. On a graph that is not strongly connected the result is
+  // then meaningless.
+  bool check_strong_connectivity = true;
   // Throws InputError naming the violated constraint.
   void validate() const;
 };

@@ -33,7 +33,7 @@ struct PipelineBenchReport {
   int threads = 1;  // OpenMP threads the right-hand side may use (1 without OpenMP)
   double generate_s = 0;        // graph + capacities
   double scc_s = 0;             // strongly_connected_components
-  double perron_root_s = 0;     // perron_root of Z
+  double perron_root_s = 0;     // perron_root of Z, certified relative gap <= 1e-10
   double design_weights_s = 0;  // min_norm_weights for the three loops
   double simulate_s = 0;        // simulate(), all loops, no traces recorded (0 if skipped)
   double simulated_time_s = 0;  // the simulated horizon reached (0 if skipped)

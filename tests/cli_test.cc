@@ -334,3 +334,23 @@ TEST_F(Cli, RecordSelectsTraces) {
 }
 
 }  // namespace
+
+namespace {
+
+TEST_F(Cli, BenchPrintsTheContractKeys) {
+  const CliRun r = perron("bench --nodes 500 --degree 3 --duration 1 --repetitions 1");
+  ASSERT_EQ(r.code, 0) << r.err;
+  const json j = json::parse(r.out);
+  std::vector<std::string> keys;
+  for (const auto& [k, v] : j.items()) keys.push_back(k);
+  std::sort(keys.begin(), keys.end());
+  std::vector<std::string> expected{"design_weights_s", "generate_s", "links", "nodes", "peak_rss_bytes", "perron_root_s",
+                                    "rhs_evaluations", "scc_s", "simulate_s", "simulated_time_s", "steps", "threads"};
+  EXPECT_EQ(keys, expected);
+  EXPECT_EQ(j["links"].get<long>(), 1500);
+  EXPECT_EQ(j["simulated_time_s"].get<double>(), 1.0);
+  EXPECT_GE(j["rhs_evaluations"].get<long>(), j["steps"].get<long>());
+  expect_input_error(perron("bench --nodes 10 --degree 20"), "", "degree");
+}
+
+}  // namespace

@@ -41,7 +41,9 @@ BENCHMARK(BM_StreamTriad)
 void BM_RandomGather32(benchmark::State& state) {
   const auto n = static_cast<std::size_t>(state.range(0));
   const std::size_t links = 5 * n;
-  struct alignas(32) Rec { double a, b, c, d; };
+  struct alignas(32) Rec {
+    double a, b, c, d;
+  };
   std::unique_ptr<Rec[]> rec(new Rec[n]);
   std::unique_ptr<std::int32_t[]> idx(new std::int32_t[links]);
   std::uint64_t z = 88172645463325252ULL;

@@ -262,8 +262,7 @@ void rhs_structured(const ClosedLoopModel& model, std::span<const double> refere
   const auto nn = static_cast<std::ptrdiff_t>(n);
   [[maybe_unused]] const int threads = rhs_threads(model);
   [[maybe_unused]] const bool parallel = n >= kParallelMinAgents && threads > 1;
-  PERRON_OMP_PARALLEL
-  {
+  PERRON_OMP_PARALLEL {
     PERRON_OMP_FOR
     for (std::ptrdiff_t jj = 0; jj < nn; ++jj) {
       const auto j = static_cast<std::size_t>(jj);
@@ -318,8 +317,7 @@ void closed_loop_rhs_weighted(const ClosedLoopModel& model, std::span<const doub
   const auto nn = static_cast<std::ptrdiff_t>(n);
   [[maybe_unused]] const int threads = rhs_threads(model);
   [[maybe_unused]] const bool parallel = n >= kParallelMinAgents && threads > 1;
-  PERRON_OMP_PARALLEL
-  {
+  PERRON_OMP_PARALLEL {
     // What every agent transmits (make_message), stored by field.
     PERRON_OMP_FOR
     for (std::ptrdiff_t jj = 0; jj < nn; ++jj) {
@@ -390,13 +388,14 @@ void closed_loop_rhs_agentwise(const ClosedLoopModel& model, std::span<const dou
   for (NodeIndex i = 0; i < n; ++i) {
     const auto iu = static_cast<std::size_t>(i);
     inbox.clear();
-    for (NodeIndex j : model.graph.in_neighbours(i)) inbox.push_back(sent[static_cast<std::size_t>(j)]);
+    for (NodeIndex j : model.graph.in_neighbours(i))
+      inbox.push_back(sent[static_cast<std::size_t>(j)]);
     const auto b = static_cast<std::size_t>(offsets[iu]);
     const auto len = inbox.size();
-    const NeighbourAverages avg = accumulate_messages(
-        inbox, std::span<const double>(model.scaled_voltage).subspan(b, len),
-        std::span<const double>(model.scaled_reactive).subspan(b, len),
-        std::span<const double>(model.scaled_power).subspan(b, len));
+    const NeighbourAverages avg =
+        accumulate_messages(inbox, std::span<const double>(model.scaled_voltage).subspan(b, len),
+                            std::span<const double>(model.scaled_reactive).subspan(b, len),
+                            std::span<const double>(model.scaled_power).subspan(b, len));
     AgentParameters a = model.agents[iu];
     a.reference = references[iu];
     const AgentDerivative d = agent_derivative(a, model.gains, agent_state(x, n, i), avg);

@@ -87,7 +87,8 @@ std::string describe_components(const Graph& graph, const StrongComponents& comp
     if (!all) out += ",... (" + std::to_string(m.size()) + " agents)";
     out += "}";
   }
-  if (count > kMaxListedComponents) out += " ... (" + std::to_string(count - kMaxListedComponents) + " more)";
+  if (count > kMaxListedComponents)
+    out += " ... (" + std::to_string(count - kMaxListedComponents) + " more)";
   if (count > 1) {
     // A component that no link leaves (a sink of the condensation) cannot reach any agent
     // outside it. A link j -> i leaves component(j) when component(i) differs.
@@ -102,7 +103,8 @@ std::string describe_components(const Graph& graph, const StrongComponents& comp
         }
       }
     }
-    const auto sink = static_cast<std::size_t>(std::find(has_exit.begin(), has_exit.end(), 0) - has_exit.begin());
+    const auto sink =
+        static_cast<std::size_t>(std::find(has_exit.begin(), has_exit.end(), 0) - has_exit.begin());
     const NodeIndex from = members[sink].front();
     const NodeIndex to = members[sink == 0 ? 1 : 0].front();
     out += "; agent " + graph.id(from) + " cannot reach agent " + graph.id(to);

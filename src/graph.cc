@@ -20,7 +20,8 @@ Graph Graph::from_links(std::vector<std::string> ids, std::span<const Link> link
   Graph g;
   g.index_.reserve(ids.size());
   for (std::size_t i = 0; i < ids.size(); ++i) {
-    if (ids[i].empty()) throw InputError("agent " + std::to_string(i) + " has an empty id", origin.file);
+    if (ids[i].empty())
+      throw InputError("agent " + std::to_string(i) + " has an empty id", origin.file);
     if (!g.index_.emplace(ids[i], static_cast<NodeIndex>(i)).second) {
       throw InputError("duplicate agent id '" + ids[i] + "'", origin.file);
     }
@@ -52,7 +53,8 @@ Graph Graph::from_links(std::vector<std::string> ids, std::span<const Link> link
     std::vector<LinkIndex> fill(offsets.begin(), offsets.end() - 1);
     g.in_neighbours_.resize(links.size());
     for (const Link& l : links) {
-      g.in_neighbours_[static_cast<std::size_t>(fill[static_cast<std::size_t>(l.target)]++)] = l.source;
+      g.in_neighbours_[static_cast<std::size_t>(fill[static_cast<std::size_t>(l.target)]++)] =
+          l.source;
     }
   }
   bool repeated = false;
@@ -97,12 +99,11 @@ Graph Graph::from_links(std::vector<std::string> ids, std::span<const Link> link
   }
   assert(first_duplicate != kNone);
   const int earlier = origin_line(origin, duplicate_of);
-  throw InputError("duplicate link " +
-                       g.ids_[static_cast<std::size_t>(links[first_duplicate].source)] + " -> " +
-                       g.ids_[static_cast<std::size_t>(duplicate_target)] +
-                       (earlier > 0 ? " (first given on line " + std::to_string(earlier) + ")"
-                                    : std::string()),
-                   origin.file, origin_line(origin, first_duplicate));
+  throw InputError(
+      "duplicate link " + g.ids_[static_cast<std::size_t>(links[first_duplicate].source)] + " -> " +
+          g.ids_[static_cast<std::size_t>(duplicate_target)] +
+          (earlier > 0 ? " (first given on line " + std::to_string(earlier) + ")" : std::string()),
+      origin.file, origin_line(origin, first_duplicate));
 }
 
 std::optional<NodeIndex> Graph::find(std::string_view id) const {

@@ -109,7 +109,8 @@ PipelineBenchReport run_pipeline_bench(const PipelineBenchOptions& options) {
   perron_options.check_strong_connectivity = false;  // established (and timed) by the scc stage
   report.perron_root_s = timed(reps, [&] { rho = perron_root(graph, {}, perron_options); });
   if (!rho.converged) {
-    throw std::runtime_error("perron_root did not reach the certified gap (" + std::to_string(rho.relative_gap()) + ")");
+    throw std::runtime_error("perron_root did not reach the certified gap (" +
+                             std::to_string(rho.relative_gap()) + ")");
   }
 
   // Fleet parameters, as in bench/peers/simulate_scipy.py: KQ = KP = 1/capacity (the
@@ -153,9 +154,10 @@ PipelineBenchReport run_pipeline_bench(const PipelineBenchOptions& options) {
       d.weights = std::move(weights);
       return d;
     };
-    ClosedLoopModel model = assemble_closed_loop(
-        std::move(graph), std::move(agents), gains, rho.root, design(std::move(kappa), std::move(wv)),
-        design(std::move(inv_kq), std::move(wq)), design(std::move(inv_kp), std::move(wp)));
+    ClosedLoopModel model = assemble_closed_loop(std::move(graph), std::move(agents), gains,
+                                                 rho.root, design(std::move(kappa), std::move(wv)),
+                                                 design(std::move(inv_kq), std::move(wq)),
+                                                 design(std::move(inv_kp), std::move(wp)));
     if (!enable_structured_path(model)) {
       throw std::runtime_error("closed-form weights were not recognised as structured");
     }

@@ -44,7 +44,8 @@ std::string python_interpreter() {
 
 std::filesystem::path plot_script_path() {
   if (const char* p = std::getenv("PERRON_PLOT_SCRIPT"); p && *p) return p;
-  const std::filesystem::path source = std::filesystem::path(PERRON_PYTHON_SOURCE_DIR) / "perron_plot.py";
+  const std::filesystem::path source =
+      std::filesystem::path(PERRON_PYTHON_SOURCE_DIR) / "perron_plot.py";
   if (std::filesystem::exists(source)) return source;
   return std::filesystem::path(PERRON_PYTHON_INSTALL_DIR) / "perron_plot.py";
 }
@@ -57,12 +58,14 @@ PlotOutcome plot_results(const std::filesystem::path& out_dir) {
   const std::string python = python_interpreter();
   // Check matplotlib first so that a missing package gives a clear message, not a traceback.
   if (run({python, "-c", "import matplotlib"}, true) != 0) {
-    return {false, python + " cannot import matplotlib: install python3-matplotlib "
-                            "(apt-get install python3-matplotlib), set PERRON_PYTHON, or use --no-plots"};
+    return {false,
+            python +
+                " cannot import matplotlib: install python3-matplotlib "
+                "(apt-get install python3-matplotlib), set PERRON_PYTHON, or use --no-plots"};
   }
-  const int status = run({python, script.string(), "--timeseries", (out_dir / "timeseries.csv").string(),
-                          "--summary", (out_dir / "summary.json").string(), "--out-dir",
-                          (out_dir / "figures").string()});
+  const int status = run(
+      {python, script.string(), "--timeseries", (out_dir / "timeseries.csv").string(), "--summary",
+       (out_dir / "summary.json").string(), "--out-dir", (out_dir / "figures").string()});
   if (status != 0) return {false, "plotting failed (exit " + std::to_string(status) + ")"};
   return {true, {}};
 }

@@ -17,7 +17,9 @@ void append_number(std::string& out, double v) {
   out.append(buf, end);
 }
 
-nlohmann::json number_or_null(double v) { return std::isfinite(v) ? nlohmann::json(v) : nlohmann::json(); }
+nlohmann::json number_or_null(double v) {
+  return std::isfinite(v) ? nlohmann::json(v) : nlohmann::json();
+}
 
 nlohmann::json values(std::span<const double> v) {
   nlohmann::json a = nlohmann::json::array();
@@ -57,8 +59,8 @@ ModelStability analyze_model(const ClosedLoopModel& m) {
   for (std::size_t i = 0; i < pinning.size(); ++i) pinning[i] = m.agents[i].pinning_gain;
   s.voltage = analyze_first_order({&m.graph, m.voltage_design.weights, m.voltage_design.eigenvalue,
                                    pinning, m.gains.k_voltage});
-  s.reactive = analyze_first_order({&m.graph, m.reactive_design.weights,
-                                    m.reactive_design.eigenvalue, {}, m.gains.k_reactive});
+  s.reactive = analyze_first_order(
+      {&m.graph, m.reactive_design.weights, m.reactive_design.eigenvalue, {}, m.gains.k_reactive});
   SecondOrderLoop soc;
   soc.graph = &m.graph;
   soc.weights = m.power_design.weights;
@@ -114,7 +116,8 @@ std::string summary_json(const Scenario& scenario, const ClosedLoopModel& model,
   j["soc_within_limits"] = !result.soc_out_of_range.has_value();
   if (result.soc_out_of_range) {
     const auto& x = *result.soc_out_of_range;
-    j["soc_out_of_range"] = {{"agent", model.graph.id(x.agent)}, {"time", x.time}, {"value", number_or_null(x.value)}};
+    j["soc_out_of_range"] = {
+        {"agent", model.graph.id(x.agent)}, {"time", x.time}, {"value", number_or_null(x.value)}};
   }
   json s;
   s["voltage_decay_rate"] = number_or_null(st.voltage.decay_rate);
@@ -124,7 +127,8 @@ std::string summary_json(const Scenario& scenario, const ClosedLoopModel& model,
   s["gain_ratio"] = number_or_null(st.soc.gain_ratio);
   s["min_power_gain"] = optional_number(st.soc.min_power_gain);
   s["gain_condition_holds"] = st.soc.condition_holds ? json(*st.soc.condition_holds) : json();
-  s["spectrum_complete"] = st.voltage.complete && st.reactive.complete && st.soc.closed_loop.complete;
+  s["spectrum_complete"] =
+      st.voltage.complete && st.reactive.complete && st.soc.closed_loop.complete;
   s["spectra_computed"] = st.spectra_computed;
   j["stability"] = s;
   j["run"] = {{"completed", result.completed},

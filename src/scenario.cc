@@ -1,12 +1,13 @@
 #include "perron/scenario.hpp"
 
-#include <algorithm>
-#include <cmath>
-#include <charconv>
-#include <set>
-#include <unordered_map>
-#include <string>
 #include <toml++/toml.h>
+
+#include <algorithm>
+#include <charconv>
+#include <cmath>
+#include <set>
+#include <string>
+#include <unordered_map>
 
 #include "perron/atomic_file.hpp"
 #include "perron/error.hpp"
@@ -37,8 +38,9 @@ class TableReader {
       if (std::find(keys.begin(), keys.end(), key.str()) == keys.end()) {
         std::string list;
         for (auto k : keys) list += (list.empty() ? "" : ", ") + std::string(k);
-        throw InputError(context_ + ": unknown key '" + std::string(key.str()) + "' (allowed: " + list + ")",
-                         file_, line_of(node));
+        throw InputError(
+            context_ + ": unknown key '" + std::string(key.str()) + "' (allowed: " + list + ")",
+            file_, line_of(node));
       }
     }
   }
@@ -47,13 +49,17 @@ class TableReader {
     const toml::node* node = table_.get(key);
     if (!node) return std::nullopt;
     std::optional<double> v;
-    if (auto d = node->value_exact<double>()) v = *d;
-    else if (auto i = node->value_exact<int64_t>()) v = static_cast<double>(*i);
+    if (auto d = node->value_exact<double>())
+      v = *d;
+    else if (auto i = node->value_exact<int64_t>())
+      v = static_cast<double>(*i);
     if (!v) fail(*node, "'" + std::string(key) + "' must be a number");
     if (!std::isfinite(*v)) fail(*node, "'" + std::string(key) + "' must be finite");
     return v;
   }
-  double number(std::string_view key, double fallback) const { return number(key).value_or(fallback); }
+  double number(std::string_view key, double fallback) const {
+    return number(key).value_or(fallback);
+  }
   double required_number(std::string_view key) const {
     auto v = number(key);
     if (!v) fail("missing required key '" + std::string(key) + "'");
@@ -61,7 +67,8 @@ class TableReader {
   }
   double positive(std::string_view key, double fallback) const {
     const double v = number(key, fallback);
-    if (v <= 0.0) fail(*node_or_table(key), "'" + std::string(key) + "' must be > 0, got " + fmt(v));
+    if (v <= 0.0)
+      fail(*node_or_table(key), "'" + std::string(key) + "' must be > 0, got " + fmt(v));
     return v;
   }
   std::optional<std::string> string(std::string_view key) const {
@@ -104,10 +111,13 @@ class TableReader {
   const std::string& file_;
 };
 
-const toml::table* subtable(const toml::table& root, std::string_view key, const std::string& file) {
+const toml::table* subtable(const toml::table& root, std::string_view key,
+                            const std::string& file) {
   const toml::node* node = root.get(key);
   if (!node) return nullptr;
-  if (!node->is_table()) throw InputError("'" + std::string(key) + "' must be a table [" + std::string(key) + "]", file, line_of(*node));
+  if (!node->is_table())
+    throw InputError("'" + std::string(key) + "' must be a table [" + std::string(key) + "]", file,
+                     line_of(*node));
   return node->as_table();
 }
 
@@ -118,9 +128,14 @@ std::vector<const toml::table*> table_array(const toml::table& root, std::string
   const toml::node* node = root.get(key);
   if (!node) return out;
   const toml::array* arr = node->as_array();
-  if (!arr) throw InputError("'" + std::string(key) + "' must be an array of tables [[" + std::string(key) + "]]", file, line_of(*node));
+  if (!arr)
+    throw InputError(
+        "'" + std::string(key) + "' must be an array of tables [[" + std::string(key) + "]]", file,
+        line_of(*node));
   for (const toml::node& item : *arr) {
-    if (!item.is_table()) throw InputError("each '" + std::string(key) + "' entry must be a table", file, line_of(item));
+    if (!item.is_table())
+      throw InputError("each '" + std::string(key) + "' entry must be a table", file,
+                       line_of(item));
     out.push_back(item.as_table());
   }
   return out;
@@ -130,7 +145,8 @@ constexpr std::string_view kAgentsHeader = "id,kappa,droop_q,inv_capacity,soc0,p
 
 // Agents table for large fleets: CSV with header kAgentsHeader, one agent per line; `leader` is
 // 0 or 1 (a leader has pinning gain 1 and the grid reference).
-std::vector<AgentSpec> parse_agents_csv(std::string_view text, const std::string& file, double reference) {
+std::vector<AgentSpec> parse_agents_csv(std::string_view text, const std::string& file,
+                                        double reference) {
   std::vector<AgentSpec> agents;
   std::size_t pos = 0;
   int line = 0;
@@ -145,7 +161,9 @@ std::vector<AgentSpec> parse_agents_csv(std::string_view text, const std::string
     if (!row.empty() && row.back() == '\r') row.remove_suffix(1);
     if (row.empty()) continue;
     if (header) {
-      if (row != kAgentsHeader) throw InputError("agents file header must be '" + std::string(kAgentsHeader) + "'", file, line);
+      if (row != kAgentsHeader)
+        throw InputError("agents file header must be '" + std::string(kAgentsHeader) + "'", file,
+                         line);
       header = false;
       continue;
     }
@@ -153,7 +171,8 @@ std::vector<AgentSpec> parse_agents_csv(std::string_view text, const std::string
     std::size_t count = 0, start = 0;
     while (count < 9) {
       const std::size_t comma = row.find(',', start);
-      fields[count++] = row.substr(start, comma == std::string_view::npos ? std::string_view::npos : comma - start);
+      fields[count++] = row.substr(
+          start, comma == std::string_view::npos ? std::string_view::npos : comma - start);
       if (comma == std::string_view::npos) break;
       start = comma + 1;
       if (count == 9) {
@@ -161,22 +180,30 @@ std::vector<AgentSpec> parse_agents_csv(std::string_view text, const std::string
         break;
       }
     }
-    if (count != 9) throw InputError("expected 9 fields (" + std::string(kAgentsHeader) + ")", file, line);
+    if (count != 9)
+      throw InputError("expected 9 fields (" + std::string(kAgentsHeader) + ")", file, line);
     double values[8];
     for (int f = 1; f < 9; ++f) {
       const std::string_view field = fields[f];
       auto [ptr, ec] = std::from_chars(field.data(), field.data() + field.size(), values[f - 1]);
-      if (ec != std::errc() || ptr != field.data() + field.size() || !std::isfinite(values[f - 1])) {
-        throw InputError("field " + std::to_string(f + 1) + " ('" + std::string(field) + "') is not a finite number", file, line);
+      if (ec != std::errc() || ptr != field.data() + field.size() ||
+          !std::isfinite(values[f - 1])) {
+        throw InputError("field " + std::to_string(f + 1) + " ('" + std::string(field) +
+                             "') is not a finite number",
+                         file, line);
       }
     }
     if (fields[0].empty()) throw InputError("empty agent id", file, line);
-    if (!seen.insert(fields[0]).second) throw InputError("duplicate agent id '" + std::string(fields[0]) + "'", file, line);
+    if (!seen.insert(fields[0]).second)
+      throw InputError("duplicate agent id '" + std::string(fields[0]) + "'", file, line);
     AgentSpec a;
     a.id = std::string(fields[0]);
     a.line = line;
     auto positive = [&](double v, const char* what) {
-      if (v <= 0.0) throw InputError(std::string(what) + " of agent '" + a.id + "' must be > 0, got " + TableReader::fmt(v), file, line);
+      if (v <= 0.0)
+        throw InputError(
+            std::string(what) + " of agent '" + a.id + "' must be > 0, got " + TableReader::fmt(v),
+            file, line);
       return v;
     };
     a.parameters.kappa = positive(values[0], "kappa");
@@ -208,7 +235,8 @@ Scenario parse_scenario(std::string_view text, const std::string& file) {
   Scenario s;
   s.file = file;
   TableReader top(root, "scenario file", file);
-  top.allow_only({"scenario", "grid", "graph", "agent", "link", "control", "solver", "event", "output"});
+  top.allow_only(
+      {"scenario", "grid", "graph", "agent", "link", "control", "solver", "event", "output"});
 
   if (const auto* t = subtable(root, "scenario", file)) {
     TableReader r(*t, "[scenario]", file);
@@ -217,8 +245,11 @@ Scenario parse_scenario(std::string_view text, const std::string& file) {
     s.duration = r.positive("duration", s.duration);
     s.output_interval = r.positive("output_interval", s.output_interval);
     s.settling_tolerance = r.positive("settling_tolerance", s.settling_tolerance);
-    if (s.output_interval > s.duration) r.fail(*r.node_or_table("output_interval"), "'output_interval' must not exceed 'duration'");
-    if (s.duration / s.output_interval > 1e7) r.fail(*r.node_or_table("output_interval"), "more than 1e7 output samples; raise 'output_interval'");
+    if (s.output_interval > s.duration)
+      r.fail(*r.node_or_table("output_interval"), "'output_interval' must not exceed 'duration'");
+    if (s.duration / s.output_interval > 1e7)
+      r.fail(*r.node_or_table("output_interval"),
+             "more than 1e7 output samples; raise 'output_interval'");
   }
   if (const auto* t = subtable(root, "grid", file)) {
     TableReader r(*t, "[grid]", file);
@@ -237,11 +268,14 @@ Scenario parse_scenario(std::string_view text, const std::string& file) {
     if (auto e = r.string("edges")) edges_file = base / *e;
   }
   const auto agents = table_array(root, "agent", file);
-  if (agents_file && !agents.empty()) throw InputError("give agents either in [graph] agents or as [[agent]] entries, not both", file, line_of(*agents.front()));
+  if (agents_file && !agents.empty())
+    throw InputError("give agents either in [graph] agents or as [[agent]] entries, not both", file,
+                     line_of(*agents.front()));
   if (!agents_file && agents.empty()) throw InputError("no [[agent]] entries", file);
   std::set<std::string> seen;
   if (agents_file) {
-    s.agents = parse_agents_csv(read_file(*agents_file), agents_file->string(), s.reference_voltage);
+    s.agents =
+        parse_agents_csv(read_file(*agents_file), agents_file->string(), s.reference_voltage);
     for (const auto& a : s.agents) seen.insert(a.id);
   }
   for (const toml::table* t : agents) {
@@ -252,8 +286,10 @@ Scenario parse_scenario(std::string_view text, const std::string& file) {
     a.line = r.line();
     auto id = r.string("id");
     if (!id || id->empty()) r.fail("missing or empty 'id'");
-    if (id->find(',') != std::string::npos) r.fail(*r.node_or_table("id"), "'id' must not contain a comma");
-    if (!seen.insert(*id).second) r.fail(*r.node_or_table("id"), "duplicate agent id '" + *id + "'");
+    if (id->find(',') != std::string::npos)
+      r.fail(*r.node_or_table("id"), "'id' must not contain a comma");
+    if (!seen.insert(*id).second)
+      r.fail(*r.node_or_table("id"), "duplicate agent id '" + *id + "'");
     a.id = *id;
     TableReader ra(*t, "agent '" + a.id + "'", file);
     a.parameters.kappa = ra.positive("kappa", 1.0);
@@ -266,15 +302,19 @@ Scenario parse_scenario(std::string_view text, const std::string& file) {
     a.leader = ra.boolean("leader").value_or(false);
     const double b = ra.number("pinning_gain", a.leader ? 1.0 : 0.0);
     if (b < 0.0) ra.fail(*ra.node_or_table("pinning_gain"), "'pinning_gain' must be >= 0");
-    if (a.leader && b == 0.0) ra.fail(*ra.node_or_table("pinning_gain"), "a leader needs 'pinning_gain' > 0");
-    if (!a.leader && t->contains("pinning_gain") && b > 0.0) ra.fail(*ra.node_or_table("pinning_gain"), "'pinning_gain' > 0 needs 'leader = true'");
+    if (a.leader && b == 0.0)
+      ra.fail(*ra.node_or_table("pinning_gain"), "a leader needs 'pinning_gain' > 0");
+    if (!a.leader && t->contains("pinning_gain") && b > 0.0)
+      ra.fail(*ra.node_or_table("pinning_gain"), "'pinning_gain' > 0 needs 'leader = true'");
     a.parameters.pinning_gain = a.leader ? b : 0.0;
     a.parameters.reference = ra.positive("reference", s.reference_voltage);
     s.agents.push_back(std::move(a));
   }
   if (std::none_of(s.agents.begin(), s.agents.end(), [](const AgentSpec& a) { return a.leader; })) {
-    throw InputError("no leader: mark at least one [[agent]] with 'leader = true' (it receives the voltage reference)", file,
-                     agents.empty() ? 0 : line_of(*agents.front()));
+    throw InputError(
+        "no leader: mark at least one [[agent]] with 'leader = true' (it receives the voltage "
+        "reference)",
+        file, agents.empty() ? 0 : line_of(*agents.front()));
   }
   auto index_of = [&](const TableReader& r, std::string_view key) -> NodeIndex {
     auto id = r.string(key);
@@ -285,21 +325,27 @@ Scenario parse_scenario(std::string_view text, const std::string& file) {
     r.fail(*r.node_or_table(key), "unknown agent '" + *id + "'");
   };
   const auto links = table_array(root, "link", file);
-  if (edges_file && !links.empty()) throw InputError("give links either in [graph] edges or as [[link]] entries, not both", file, line_of(*links.front()));
+  if (edges_file && !links.empty())
+    throw InputError("give links either in [graph] edges or as [[link]] entries, not both", file,
+                     line_of(*links.front()));
   if (edges_file) {
     // Read with the edge-list reader (its errors name the edge file's lines), then map its ids
     // onto the agents.
     const Graph g = read_edge_csv(*edges_file);
     std::unordered_map<std::string, NodeIndex> index;
-    for (std::size_t i = 0; i < s.agents.size(); ++i) index.emplace(s.agents[i].id, static_cast<NodeIndex>(i));
+    for (std::size_t i = 0; i < s.agents.size(); ++i)
+      index.emplace(s.agents[i].id, static_cast<NodeIndex>(i));
     std::vector<NodeIndex> map(static_cast<std::size_t>(g.num_nodes()));
     for (NodeIndex i = 0; i < g.num_nodes(); ++i) {
       auto it = index.find(g.id(i));
-      if (it == index.end()) throw InputError("unknown agent '" + g.id(i) + "' in the edge list", edges_file->string());
+      if (it == index.end())
+        throw InputError("unknown agent '" + g.id(i) + "' in the edge list", edges_file->string());
       map[static_cast<std::size_t>(i)] = it->second;
     }
     s.links.reserve(static_cast<std::size_t>(g.num_links()));
-    for (const Link& l : g.links()) s.links.push_back({map[static_cast<std::size_t>(l.source)], map[static_cast<std::size_t>(l.target)]});
+    for (const Link& l : g.links())
+      s.links.push_back(
+          {map[static_cast<std::size_t>(l.source)], map[static_cast<std::size_t>(l.target)]});
     s.links_file = edges_file->string();
   } else if (links.empty()) {
     throw InputError("no [[link]] entries: the agents need a communication graph", file);
@@ -313,7 +359,8 @@ Scenario parse_scenario(std::string_view text, const std::string& file) {
 
   if (const auto* t = subtable(root, "control", file)) {
     TableReader r(*t, "[control]", file);
-    r.allow_only({"k_voltage", "k_reactive", "k_power", "k_energy", "eigenvalue", "time_scale", "soc_reference"});
+    r.allow_only({"k_voltage", "k_reactive", "k_power", "k_energy", "eigenvalue", "time_scale",
+                  "soc_reference"});
     s.gains.k_voltage = r.positive("k_voltage", s.gains.k_voltage);
     s.gains.k_reactive = r.positive("k_reactive", s.gains.k_reactive);
     s.gains.k_power = r.positive("k_power", s.gains.k_power);
@@ -342,7 +389,10 @@ Scenario parse_scenario(std::string_view text, const std::string& file) {
     EventSpec e;
     e.line = r.line();
     e.time = r.required_number("time");
-    if (e.time < 0.0 || e.time > s.duration) r.fail(*r.node_or_table("time"), "'time' must be in [0, duration = " + TableReader::fmt(s.duration) + "], got " + TableReader::fmt(e.time));
+    if (e.time < 0.0 || e.time > s.duration)
+      r.fail(*r.node_or_table("time"),
+             "'time' must be in [0, duration = " + TableReader::fmt(s.duration) + "], got " +
+                 TableReader::fmt(e.time));
     const std::string kind = r.string("kind").value_or("");
     if (kind == "load") {
       r.allow_only({"time", "kind", "agent", "dP", "dQ"});
@@ -357,15 +407,18 @@ Scenario parse_scenario(std::string_view text, const std::string& file) {
       e.kind = EventKind::kReference;
       e.agent = r.string("agent");
       if (e.agent && !s.agents[static_cast<std::size_t>(index_of(r, "agent"))].leader) {
-        r.fail(*r.node_or_table("agent"), "agent '" + *e.agent + "' is not a leader; only leaders receive the reference");
+        r.fail(*r.node_or_table("agent"),
+               "agent '" + *e.agent + "' is not a leader; only leaders receive the reference");
       }
       e.value = r.positive("value", r.required_number("value"));
     } else {
-      r.fail(*r.node_or_table("kind"), "'kind' must be \"load\" or \"reference\", got \"" + kind + "\"");
+      r.fail(*r.node_or_table("kind"),
+             "'kind' must be \"load\" or \"reference\", got \"" + kind + "\"");
     }
     s.events.push_back(std::move(e));
   }
-  std::stable_sort(s.events.begin(), s.events.end(), [](const EventSpec& a, const EventSpec& b) { return a.time < b.time; });
+  std::stable_sort(s.events.begin(), s.events.end(),
+                   [](const EventSpec& a, const EventSpec& b) { return a.time < b.time; });
   if (const auto* t = subtable(root, "output", file)) {
     TableReader r(*t, "[output]", file);
     r.allow_only({"record"});

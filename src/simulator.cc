@@ -3,16 +3,15 @@
 #include <arkode/arkode_erkstep.h>
 #include <nvector/nvector_serial.h>
 #include <sundials/sundials_context.h>
-
 #include <sys/mman.h>
 
 #include <algorithm>
 #include <cassert>
 #include <cmath>
 #include <cstdlib>
-#include <new>
 #include <map>
 #include <memory>
+#include <new>
 #include <string>
 
 #include "perron/error.hpp"
@@ -175,7 +174,8 @@ void SolverOptions::validate() const {
     for (const auto& [name, id] : erk_tables()) names += (names.empty() ? "" : ", ") + name;
     throw InputError("solver.method '" + method + "' is not one of: " + names);
   }
-  if (max_steps <= 0) throw InputError("solver.max_steps must be > 0, got " + std::to_string(max_steps));
+  if (max_steps <= 0)
+    throw InputError("solver.max_steps must be > 0, got " + std::to_string(max_steps));
   if (controller && *controller != "pid" && *controller != "pi" && *controller != "i") {
     throw InputError("solver.controller '" + *controller + "' is not one of: pid, pi, i");
   }
@@ -250,8 +250,8 @@ StateScan scan_state(const ClosedLoopModel& model, std::span<const double> x,
     e_lo = std::min(e_lo, e), e_hi = std::max(e_hi, e);
     kp_lo = std::min(kp_lo, kp), kp_hi = std::max(kp_hi, kp);
     max_abs = std::max({max_abs, std::abs(vn[i]), std::abs(q), std::abs(e), std::abs(p)});
-    finite = finite && std::isfinite(vn[i]) && std::isfinite(q) && std::isfinite(e) &&
-             std::isfinite(p);
+    finite =
+        finite && std::isfinite(vn[i]) && std::isfinite(q) && std::isfinite(e) && std::isfinite(p);
     if (soc_excursion < 0 && (e < 0.0 || e > 1.0)) soc_excursion = static_cast<NodeIndex>(i);
   }
   return {{v_err, kq_hi - kq_lo, e_hi - e_lo, kp_hi - kp_lo}, max_abs, finite, soc_excursion};
@@ -341,13 +341,16 @@ SimulationResult simulate(const ClosedLoopModel& model, std::span<const double> 
     track_e.sample(t, m.soc_spread, last_event_time);
     track_p.sample(t, m.active_spread, last_event_time);
     if (!result.soc_out_of_range && scan.soc_excursion >= 0) {
-      result.soc_out_of_range =
-          SocExcursion{scan.soc_excursion, t, x[2 * nu + static_cast<std::size_t>(scan.soc_excursion)]};
+      result.soc_out_of_range = SocExcursion{
+          scan.soc_excursion, t, x[2 * nu + static_cast<std::size_t>(scan.soc_excursion)]};
     }
     std::vector<double> row;
     if (!result.recorded.empty()) {
       row.reserve(5 * result.recorded.size());
-      for (NodeIndex i : result.recorded) row.push_back(x[static_cast<std::size_t>(i)] - model.agents[static_cast<std::size_t>(i)].droop_q * x[nu + static_cast<std::size_t>(i)]);
+      for (NodeIndex i : result.recorded)
+        row.push_back(x[static_cast<std::size_t>(i)] -
+                      model.agents[static_cast<std::size_t>(i)].droop_q *
+                          x[nu + static_cast<std::size_t>(i)]);
       for (NodeIndex i : result.recorded) row.push_back(x[nu + static_cast<std::size_t>(i)]);
       for (NodeIndex i : result.recorded) row.push_back(x[static_cast<std::size_t>(i)]);
       for (NodeIndex i : result.recorded) row.push_back(x[2 * nu + static_cast<std::size_t>(i)]);
@@ -390,7 +393,8 @@ SimulationResult simulate(const ClosedLoopModel& model, std::span<const double> 
   }
   if (options.solver.error_bias) ERKStepSetErrorBias(mem.get(), *options.solver.error_bias);
 
-  const auto samples = static_cast<long>(std::floor(options.duration / options.output_interval + 1e-9));
+  const auto samples =
+      static_cast<long>(std::floor(options.duration / options.output_interval + 1e-9));
   double t = 0.0;
   auto segment_end = [&]() {
     return next_event < events.size() ? std::min(events[next_event].time, options.duration)
@@ -415,7 +419,8 @@ SimulationResult simulate(const ClosedLoopModel& model, std::span<const double> 
         double tret = t;
         const int flag = ERKStepEvolve(mem.get(), te, y.get(), &tret, ARK_NORMAL);
         if (flag < 0) {
-          result.failure = "ARKODE ERKStepEvolve failed with flag " + std::to_string(flag) + " at t = " + num(tret);
+          result.failure = "ARKODE ERKStepEvolve failed with flag " + std::to_string(flag) +
+                           " at t = " + num(tret);
           ok = false;
           break;
         }
@@ -430,7 +435,8 @@ SimulationResult simulate(const ClosedLoopModel& model, std::span<const double> 
       double tret = t;
       const int flag = ERKStepEvolve(mem.get(), t_out, y.get(), &tret, ARK_NORMAL);
       if (flag < 0) {
-        result.failure = "ARKODE ERKStepEvolve failed with flag " + std::to_string(flag) + " at t = " + num(tret);
+        result.failure = "ARKODE ERKStepEvolve failed with flag " + std::to_string(flag) +
+                         " at t = " + num(tret);
         break;
       }
       t = t_out;
@@ -438,7 +444,8 @@ SimulationResult simulate(const ClosedLoopModel& model, std::span<const double> 
     const StateScan scan = scan_state(model, x, target);
     if (!scan.finite || scan.max_abs > options.divergence_limit) {
       result.diverged = true;
-      result.failure = "state diverged (max |x| = " + num(scan.max_abs) + " > " + num(options.divergence_limit) + ") at t = " + num(t);
+      result.failure = "state diverged (max |x| = " + num(scan.max_abs) + " > " +
+                       num(options.divergence_limit) + ") at t = " + num(t);
       break;
     }
     record(t, scan);
@@ -454,7 +461,8 @@ SimulationResult simulate(const ClosedLoopModel& model, std::span<const double> 
   // Final values are the state where the run ended (non-finite entries, possible only after a
   // solver failure, are written as null by the reports). Measures are those of the last sample.
   result.voltage_target = target;
-  for (auto* o : {&result.voltage, &result.reactive, &result.soc, &result.active}) o->final_values.resize(nu);
+  for (auto* o : {&result.voltage, &result.reactive, &result.soc, &result.active})
+    o->final_values.resize(nu);
   for (std::size_t i = 0; i < nu; ++i) {
     result.voltage.final_values[i] = x[i] - model.agents[i].droop_q * x[nu + i];
     result.reactive.final_values[i] = x[nu + i];
@@ -470,7 +478,8 @@ SimulationResult simulate(const ClosedLoopModel& model, std::span<const double> 
   result.soc.settling_time = track_e.settling_time();
   result.active.settling_time = track_p.settling_time();
   if (!result.completed) {
-    for (auto* o : {&result.voltage, &result.reactive, &result.soc, &result.active}) o->settling_time.reset();
+    for (auto* o : {&result.voltage, &result.reactive, &result.soc, &result.active})
+      o->settling_time.reset();
   }
   return result;
 }

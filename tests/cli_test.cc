@@ -128,7 +128,8 @@ TEST_F(Cli, WeightsJsonCsvAndPinvAgree) {
   EXPECT_LE(j["certificate"]["max_residual"].get<double>(), 1e-14);
   EXPECT_NEAR(j["certificate"]["perron_root"].get<double>(), lambda, 1e-10);
 
-  const CliRun pinv = perron("weights --method pinv --eigenvalue 2.5 --graph " + g + " --target " + t);
+  const CliRun pinv =
+      perron("weights --method pinv --eigenvalue 2.5 --graph " + g + " --target " + t);
   const CliRun closed = perron("weights --eigenvalue 2.5 --graph " + g + " --target " + t);
   ASSERT_EQ(pinv.code, 0) << pinv.err;
   const json a = json::parse(pinv.out), b = json::parse(closed.out);
@@ -165,7 +166,8 @@ TEST_F(Cli, CentralityMatchesNetworkx) {
 }
 
 TEST_F(Cli, RingIsImprimitive) {
-  const CliRun r = perron("centrality --graph " + file("ring.csv", "source,target\na,b\nb,c\nc,a\n"));
+  const CliRun r =
+      perron("centrality --graph " + file("ring.csv", "source,target\na,b\nb,c\nc,a\n"));
   ASSERT_EQ(r.code, 0) << r.err;
   const json j = json::parse(r.out);
   EXPECT_FALSE(j["primitive"].get<bool>());
@@ -236,7 +238,7 @@ TEST_F(Cli, AllowUnstableSimulatesAndReportsDivergence) {
   scenario.replace(scenario.find("time_scale = 10.0"), 17, "time_scale = 0.1");
   scenario.replace(scenario.find("duration = 80.0"), 15, "duration = 800.0");
   const CliRun r = perron("simulate --no-plots --allow-unstable --out " + (dir_ / "out").string() +
-                       " " + file("u.toml", scenario));
+                          " " + file("u.toml", scenario));
   EXPECT_EQ(r.code, 1) << r.err;
   const json s = json::parse(perron::read_file(dir_ / "out" / "summary.json"));
   EXPECT_TRUE(s["run"]["diverged"].get<bool>());
@@ -261,9 +263,12 @@ namespace {
 
 TEST_F(Cli, GenerateIsDeterministicAndFeedsTheOtherCommands) {
   const std::string a = (dir_ / "a").string(), b = (dir_ / "b").string(), c = (dir_ / "c").string();
-  ASSERT_EQ(perron("generate --family small-world --nodes 300 --degree 4 --seed 7 --out " + a).code, 0);
-  ASSERT_EQ(perron("generate --family small-world --nodes 300 --degree 4 --seed 7 --out " + b).code, 0);
-  ASSERT_EQ(perron("generate --family small-world --nodes 300 --degree 4 --seed 8 --out " + c).code, 0);
+  ASSERT_EQ(perron("generate --family small-world --nodes 300 --degree 4 --seed 7 --out " + a).code,
+            0);
+  ASSERT_EQ(perron("generate --family small-world --nodes 300 --degree 4 --seed 7 --out " + b).code,
+            0);
+  ASSERT_EQ(perron("generate --family small-world --nodes 300 --degree 4 --seed 8 --out " + c).code,
+            0);
   EXPECT_EQ(perron::read_file(a + "/edges.csv"), perron::read_file(b + "/edges.csv"));
   EXPECT_EQ(perron::read_file(a + "/target.csv"), perron::read_file(b + "/target.csv"));
   EXPECT_NE(perron::read_file(a + "/edges.csv"), perron::read_file(c + "/edges.csv"));
@@ -272,7 +277,8 @@ TEST_F(Cli, GenerateIsDeterministicAndFeedsTheOtherCommands) {
   EXPECT_LE(json::parse(w.out)["certificate"]["max_residual"].get<double>(), 1e-13);
   for (const char* family : {"ring", "feeder", "random"}) {
     const std::string d = (dir_ / family).string();
-    ASSERT_EQ(perron(std::string("generate --family ") + family + " --nodes 50 --out " + d).code, 0);
+    ASSERT_EQ(perron(std::string("generate --family ") + family + " --nodes 50 --out " + d).code,
+              0);
     const CliRun r = perron("centrality --graph " + d + "/edges.csv");
     ASSERT_EQ(r.code, 0) << family << r.err;
     EXPECT_EQ(json::parse(r.out)["primitive"].get<bool>(), std::string(family) != "ring") << family;
@@ -285,7 +291,11 @@ TEST_F(Cli, GenerateIsDeterministicAndFeedsTheOtherCommands) {
 // agent while recording only the one listed in [output].
 TEST_F(Cli, GeneratedScenarioSimulates) {
   const std::string d = (dir_ / "fleet").string();
-  ASSERT_EQ(perron("generate --family random --nodes 400 --degree 4 --seed 3 --duration 60 --scenario --out " + d).code, 0);
+  ASSERT_EQ(perron("generate --family random --nodes 400 --degree 4 --seed 3 --duration 60 "
+                   "--scenario --out " +
+                   d)
+                .code,
+            0);
   const CliRun r = perron("simulate --no-plots --out " + d + "/out " + d + "/scenario.toml");
   ASSERT_EQ(r.code, 0) << r.err;
   const json s = json::parse(perron::read_file(d + "/out/summary.json"));
@@ -296,17 +306,25 @@ TEST_F(Cli, GeneratedScenarioSimulates) {
   // A bad agents file names its line.
   std::string agents = perron::read_file(d + "/agents.csv");
   const auto second_line = agents.find('\n') + 1;
-  agents.replace(second_line, agents.find('\n', second_line) - second_line, "0,1,-0.5,1,0.5,0,0,1,1");
+  agents.replace(second_line, agents.find('\n', second_line) - second_line,
+                 "0,1,-0.5,1,0.5,0,0,1,1");
   std::ofstream(d + "/agents.csv") << agents;
-  expect_input_error(perron("simulate --no-plots --out " + d + "/out2 " + d + "/scenario.toml"), d + "/agents.csv:2:", "droop_q");
+  expect_input_error(perron("simulate --no-plots --out " + d + "/out2 " + d + "/scenario.toml"),
+                     d + "/agents.csv:2:", "droop_q");
 }
 
 TEST_F(Cli, TableOneModesFromTheExamples) {
   const std::string root = PERRON_SOURCE_DIR;
-  ASSERT_EQ(perron("simulate --no-plots --out " + (dir_ / "c").string() + " " + root + "/examples/consensus.toml").code, 0);
+  ASSERT_EQ(perron("simulate --no-plots --out " + (dir_ / "c").string() + " " + root +
+                   "/examples/consensus.toml")
+                .code,
+            0);
   const json c = json::parse(perron::read_file(dir_ / "c" / "summary.json"));
   for (const auto& v : c["voltage"]["final"]) EXPECT_NEAR(v.get<double>(), 1.02, 1e-4);
-  ASSERT_EQ(perron("simulate --no-plots --out " + (dir_ / "h").string() + " " + root + "/examples/containment.toml").code, 0);
+  ASSERT_EQ(perron("simulate --no-plots --out " + (dir_ / "h").string() + " " + root +
+                   "/examples/containment.toml")
+                .code,
+            0);
   const json h = json::parse(perron::read_file(dir_ / "h" / "summary.json"));
   // After the reference change the leaders' references are 0.98 and 1.01 (kappa = 1).
   for (const auto& v : h["voltage"]["final"]) {
@@ -324,13 +342,16 @@ TEST_F(Cli, RecordSelectsTraces) {
   const CliRun a = perron("simulate --no-plots --record B2,B4 --out " + (dir_ / "a").string());
   ASSERT_EQ(a.code, 0) << a.err;
   std::string csv = perron::read_file(dir_ / "a" / "timeseries.csv");
-  EXPECT_EQ(csv.substr(0, csv.find('\n')), "time,V[B2],V[B4],Q[B2],Q[B4],Vn[B2],Vn[B4],E[B2],E[B4],P[B2],P[B4]");
+  EXPECT_EQ(csv.substr(0, csv.find('\n')),
+            "time,V[B2],V[B4],Q[B2],Q[B4],Vn[B2],Vn[B4],E[B2],E[B4],P[B2],P[B4]");
   // The objectives still cover every agent.
-  EXPECT_EQ(json::parse(perron::read_file(dir_ / "a" / "summary.json"))["voltage"]["final"].size(), 4u);
+  EXPECT_EQ(json::parse(perron::read_file(dir_ / "a" / "summary.json"))["voltage"]["final"].size(),
+            4u);
   ASSERT_EQ(perron("simulate --no-plots --record-every 3 --out " + (dir_ / "b").string()).code, 0);
   csv = perron::read_file(dir_ / "b" / "timeseries.csv");
   EXPECT_EQ(csv.substr(0, csv.find(',', 12)), "time,V[B1],V[B4]");
-  expect_input_error(perron("simulate --no-plots --record B9 --out " + (dir_ / "c").string()), "", "unknown agent 'B9'");
+  expect_input_error(perron("simulate --no-plots --record B9 --out " + (dir_ / "c").string()), "",
+                     "unknown agent 'B9'");
 }
 
 }  // namespace
@@ -344,8 +365,10 @@ TEST_F(Cli, BenchPrintsTheContractKeys) {
   std::vector<std::string> keys;
   for (const auto& [k, v] : j.items()) keys.push_back(k);
   std::sort(keys.begin(), keys.end());
-  std::vector<std::string> expected{"design_weights_s", "generate_s", "links", "nodes", "peak_rss_bytes", "perron_root_s",
-                                    "rhs_evaluations", "scc_s", "simulate_s", "simulated_time_s", "steps", "threads"};
+  std::vector<std::string> expected{
+      "design_weights_s", "generate_s",       "links",           "nodes",
+      "peak_rss_bytes",   "perron_root_s",    "rhs_evaluations", "scc_s",
+      "simulate_s",       "simulated_time_s", "steps",           "threads"};
   EXPECT_EQ(keys, expected);
   EXPECT_EQ(j["links"].get<long>(), 1500);
   EXPECT_EQ(j["simulated_time_s"].get<double>(), 1.0);

@@ -41,7 +41,8 @@ Graph large_random_graph(int n, int extra, std::mt19937_64& rng) {
 }
 
 ClosedLoopModel random_model(int n, std::mt19937_64& rng, int leaders = 1) {
-  Graph g = n > 2000 ? large_random_graph(n, 2 * n, rng) : testing::random_strong_graph(n, 2 * n, rng);
+  Graph g =
+      n > 2000 ? large_random_graph(n, 2 * n, rng) : testing::random_strong_graph(n, 2 * n, rng);
   std::uniform_real_distribution<double> u(0.3, 1.5);
   std::vector<AgentParameters> agents(static_cast<std::size_t>(n));
   for (int i = 0; i < n; ++i) {
@@ -105,9 +106,9 @@ TEST(ClosedLoop, StructuredEqualsWeightedAndAgentwise) {
     for (double v : x) scale = std::max(scale, std::abs(v));
     for (const auto& a : m.agents)
       scale = std::max(scale, std::abs(m.gains.soc_reference) / a.inv_capacity);
-    const double gain = std::max({m.gains.k_voltage, m.gains.k_reactive, m.gains.k_power,
-                                  m.gains.k_energy, 1.0}) *
-                        10.0;
+    const double gain =
+        std::max({m.gains.k_voltage, m.gains.k_reactive, m.gains.k_power, m.gains.k_energy, 1.0}) *
+        10.0;
     for (std::size_t k = 0; k < x.size(); ++k) {
       const double tol = 1e-13 * std::max(std::abs(general[k]), gain * scale);
       EXPECT_NEAR(fast[k], general[k], tol) << "trial " << trial << " k " << k;
@@ -148,8 +149,8 @@ TEST(ClosedLoop, NonClosedFormWeightsUseGeneralPath) {
   // Bad designs are input errors.
   WeightDesign bad = m.power_design;
   bad.weights.pop_back();
-  EXPECT_THROW(assemble_closed_loop(m.graph, m.agents, m.gains, m.spectral_radius,
-                                    m.voltage_design, m.reactive_design, bad),
+  EXPECT_THROW(assemble_closed_loop(m.graph, m.agents, m.gains, m.spectral_radius, m.voltage_design,
+                                    m.reactive_design, bad),
                InputError);
 }
 

@@ -19,7 +19,8 @@ namespace {
 // nothing): rho(Z) = 1 and the Perron vector has a zero entry, so no positive target can be
 // prescribed. perron refuses the graph, naming its components.
 TEST(Errata, E0WeaklyConnectedGraphHasNoPositivePerronVector) {
-  const Graph g = Graph::from_links({"1", "2", "3", "4"}, std::vector<Link>{{0, 1}, {1, 2}, {2, 0}, {3, 0}});
+  const Graph g =
+      Graph::from_links({"1", "2", "3", "4"}, std::vector<Link>{{0, 1}, {1, 2}, {2, 0}, {3, 0}});
   const Eigen::MatrixXd z = testing::dense(g, std::vector<double>(4, 1.0));
   Eigen::EigenSolver<Eigen::MatrixXd> es(z);
   int k = 0;
@@ -47,7 +48,8 @@ TEST(Errata, E3CommonSocReferenceBalancesPerAgentReferenceDoesNot) {
   s.duration = 60.0;
   s.output_interval = 1.0;
   const ClosedLoopModel m = scenario_model(s);
-  const std::vector<double> initial_soc{s.agents[0].soc0, s.agents[1].soc0, s.agents[2].soc0, s.agents[3].soc0};
+  const std::vector<double> initial_soc{s.agents[0].soc0, s.agents[1].soc0, s.agents[2].soc0,
+                                        s.agents[3].soc0};
   const double initial_spread = 0.2;  // 0.90 - 0.70
   // Corrected law from the unequal initial SoCs: balanced at the end.
   const SimulationResult ours = simulate(m, initial_state(s, m), scenario_options(s, m));
@@ -60,7 +62,8 @@ TEST(Errata, E3CommonSocReferenceBalancesPerAgentReferenceDoesNot) {
   ASSERT_TRUE(e.completed);
   double lo = 1e9, hi = -1e9;
   for (int i = 0; i < 4; ++i) {
-    const double paper_soc = e.soc.final_values[static_cast<std::size_t>(i)] + initial_soc[static_cast<std::size_t>(i)] - s.gains.soc_reference;
+    const double paper_soc = e.soc.final_values[static_cast<std::size_t>(i)] +
+                             initial_soc[static_cast<std::size_t>(i)] - s.gains.soc_reference;
     lo = std::min(lo, paper_soc);
     hi = std::max(hi, paper_soc);
   }

@@ -19,7 +19,6 @@
 #include "perron/connectivity.hpp"
 #include "perron/error.hpp"
 #include "perron/graph.hpp"
-
 #include "test_support.hpp"
 
 namespace perron {

@@ -28,9 +28,9 @@ TEST(PipelineBench, SmallRunIsConsistent) {
     EXPECT_GE(t, 0.0);
 
   const auto j = nlohmann::json::parse(pipeline_bench_json(r));
-  for (const char* key : {"nodes", "links", "threads", "generate_s", "scc_s", "perron_root_s",
-                          "design_weights_s", "simulate_s", "simulated_time_s",
-                          "rhs_evaluations", "steps", "peak_rss_bytes"})
+  for (const char* key :
+       {"nodes", "links", "threads", "generate_s", "scc_s", "perron_root_s", "design_weights_s",
+        "simulate_s", "simulated_time_s", "rhs_evaluations", "steps", "peak_rss_bytes"})
     EXPECT_TRUE(j.contains(key)) << key;
   EXPECT_EQ(j.size(), 12u);
   EXPECT_EQ(j["links"].get<long>(), 10000);

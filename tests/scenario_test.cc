@@ -101,8 +101,10 @@ TEST(Scenario, ErrorsNameFileAndLine) {
   expect_error(edit("duration = 5.0", "duration = \"long\""), 4, "must be a number");
   expect_error(std::string(kMinimal) + "\n[solver]\nmethod = \"euler\"\n", 27,
                "solver.method 'euler'");
-  expect_error(std::string(kMinimal) + "\n[solver]\ncontroller = \"p\"\n", 27, "solver.controller 'p'");
-  expect_error(std::string(kMinimal) + "\n[solver]\nerror_bias = 0.5\n", 27, "solver.error_bias must be >= 1");
+  expect_error(std::string(kMinimal) + "\n[solver]\ncontroller = \"p\"\n", 27,
+               "solver.controller 'p'");
+  expect_error(std::string(kMinimal) + "\n[solver]\nerror_bias = 0.5\n", 27,
+               "solver.error_bias must be >= 1");
 }
 
 TEST(Scenario, DuplicateLinkNamesItsLine) {

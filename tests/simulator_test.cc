@@ -111,7 +111,8 @@ TEST(Simulator, ControllerChoiceKeepsTheSolution) {
   ASSERT_TRUE(a.completed && b.completed);
   EXPECT_NE(a.steps, b.steps);
   for (std::size_t r = 0; r < a.rows.size(); ++r) {
-    for (std::size_t c = 0; c < a.rows[r].size(); ++c) EXPECT_NEAR(a.rows[r][c], b.rows[r][c], 1e-7);
+    for (std::size_t c = 0; c < a.rows[r].size(); ++c)
+      EXPECT_NEAR(a.rows[r][c], b.rows[r][c], 1e-7);
   }
 }
 
@@ -187,7 +188,8 @@ ClosedLoopModel mode_model(std::vector<double> kappa, std::vector<double> pinnin
 // A horizon long enough for every loop to decay by e^-25 (< 1e-10), from the model's spectra.
 double settling_horizon(const ClosedLoopModel& m) {
   const ModelStability st = analyze_model(m);
-  const double slowest = std::min({st.voltage.decay_rate, st.reactive.decay_rate, st.soc.closed_loop.decay_rate});
+  const double slowest =
+      std::min({st.voltage.decay_rate, st.reactive.decay_rate, st.soc.closed_loop.decay_rate});
   EXPECT_GT(slowest, 0.0);
   return 25.0 / slowest;
 }

@@ -21,7 +21,8 @@ inline std::vector<std::string> numbered_ids(int n, const std::string& prefix = 
 
 // A random strongly connected digraph: a random Hamiltonian cycle plus up to `extra` random
 // links (repeats and self-loops are drawn and dropped). Ids are prefix + index.
-inline Graph random_strong_graph(int n, int extra, std::mt19937_64& rng, const std::string& prefix = "a") {
+inline Graph random_strong_graph(int n, int extra, std::mt19937_64& rng,
+                                 const std::string& prefix = "a") {
   std::vector<NodeIndex> perm(static_cast<std::size_t>(n));
   std::iota(perm.begin(), perm.end(), 0);
   std::shuffle(perm.begin(), perm.end(), rng);
@@ -42,7 +43,8 @@ inline Graph random_strong_graph(int n, int extra, std::mt19937_64& rng, const s
 
 // The 4-agent example of the theory notes: links 1->2, 2->3, 3->4, 4->1, 1->3.
 inline Graph example_graph() {
-  return Graph::from_links({"1", "2", "3", "4"}, std::vector<Link>{{0, 1}, {1, 2}, {2, 3}, {3, 0}, {0, 2}});
+  return Graph::from_links({"1", "2", "3", "4"},
+                           std::vector<Link>{{0, 1}, {1, 2}, {2, 3}, {3, 0}, {0, 2}});
 }
 
 // Dense matrix with A(i, j) = values[k] for the link k = j -> i.
@@ -52,7 +54,8 @@ inline Eigen::MatrixXd dense(const Graph& g, const std::vector<double>& values) 
   const auto offsets = g.row_offsets();
   const auto nbrs = g.in_neighbours();
   for (NodeIndex i = 0; i < n; ++i) {
-    for (LinkIndex k = offsets[static_cast<std::size_t>(i)]; k < offsets[static_cast<std::size_t>(i) + 1]; ++k) {
+    for (LinkIndex k = offsets[static_cast<std::size_t>(i)];
+         k < offsets[static_cast<std::size_t>(i) + 1]; ++k) {
       a(i, nbrs[static_cast<std::size_t>(k)]) = values[static_cast<std::size_t>(k)];
     }
   }

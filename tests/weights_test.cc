@@ -23,7 +23,6 @@
 #include "perron/error.hpp"
 #include "perron/graph.hpp"
 #include "perron/perron_root.hpp"
-
 #include "test_support.hpp"
 
 namespace perron {

@@ -28,11 +28,11 @@ struct AgentParameters {
 
 // Gains shared by all agents.
 struct ControlGains {
-  double k_voltage = 1.0;    // kV (the paper's k1 in eq. Vu)
-  double k_reactive = 1.0;   // kQ (k1 in eq. Q)
-  double k_power = 1.0;      // kP, power (velocity) gain (the paper's k1 in eq. Eu)
-  double k_energy = 1.0;     // kE, energy (position) gain (the paper's k2 in eq. Eu)
-  double time_scale = 1.0;   // T in dE/dt = -(1/T) KP P
+  double k_voltage = 1.0;      // kV (the paper's k1 in eq. Vu)
+  double k_reactive = 1.0;     // kQ (k1 in eq. Q)
+  double k_power = 1.0;        // kP, power (velocity) gain (the paper's k1 in eq. Eu)
+  double k_energy = 1.0;       // kE, energy (position) gain (the paper's k2 in eq. Eu)
+  double time_scale = 1.0;     // T in dE/dt = -(1/T) KP P
   double soc_reference = 1.0;  // E0, common to all agents
 };
 

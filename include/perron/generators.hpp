@@ -22,9 +22,9 @@ enum class GraphFamily {
 struct GeneratorOptions {
   GraphFamily family = GraphFamily::kRandom;
   NodeIndex nodes = 100;
-  int degree = 3;            // out-degree (random, small-world); ignored by ring and feeder
+  int degree = 3;  // out-degree (random, small-world); ignored by ring and feeder
   std::uint64_t seed = 1;
-  double rewiring = 0.1;     // small-world rewiring probability
+  double rewiring = 0.1;  // small-world rewiring probability
   // Throws InputError naming the violated constraint (nodes >= 2, 1 <= degree < nodes, ...).
   void validate() const;
 };

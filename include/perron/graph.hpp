@@ -43,13 +43,13 @@ class Graph {
   const std::string& id(NodeIndex i) const { return ids_[static_cast<std::size_t>(i)]; }
   std::optional<NodeIndex> find(std::string_view id) const;
 
-  std::span<const LinkIndex> row_offsets() const { return row_offsets_; }  // size n + 1
+  std::span<const LinkIndex> row_offsets() const { return row_offsets_; }      // size n + 1
   std::span<const NodeIndex> in_neighbours() const { return in_neighbours_; }  // size m
   std::span<const NodeIndex> in_neighbours(NodeIndex i) const {
     const auto b = row_offsets_[static_cast<std::size_t>(i)];
     const auto e = row_offsets_[static_cast<std::size_t>(i) + 1];
-    return std::span<const NodeIndex>(in_neighbours_).subspan(static_cast<std::size_t>(b),
-                                                               static_cast<std::size_t>(e - b));
+    return std::span<const NodeIndex>(in_neighbours_)
+        .subspan(static_cast<std::size_t>(b), static_cast<std::size_t>(e - b));
   }
   // All links as (source, target), in CSR order (by target, then source).
   std::vector<Link> links() const;
@@ -65,9 +65,9 @@ class Graph {
 // entry the position of the same link in the graph's in_neighbours() array, so that per-link
 // values can be read in transposed order.
 struct TransposedPattern {
-  std::vector<LinkIndex> row_offsets;       // size n + 1
-  std::vector<NodeIndex> out_neighbours;    // size m
-  std::vector<LinkIndex> link_position;     // size m, index into Graph::in_neighbours()
+  std::vector<LinkIndex> row_offsets;     // size n + 1
+  std::vector<NodeIndex> out_neighbours;  // size m
+  std::vector<LinkIndex> link_position;   // size m, index into Graph::in_neighbours()
 };
 TransposedPattern transpose(const Graph& graph);
 

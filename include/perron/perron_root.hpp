@@ -27,14 +27,16 @@ struct PerronOptions {
 };
 
 struct PerronResult {
-  double root = 0.0;            // estimate of rho(A), inside [lower_bound, upper_bound]
-  std::vector<double> vector;   // positive, unit 2-norm, graph node order (right vector: Ax = rho x)
-  double lower_bound = 0.0;     // Collatz-Wielandt bounds of `vector`
+  double root = 0.0;           // estimate of rho(A), inside [lower_bound, upper_bound]
+  std::vector<double> vector;  // positive, unit 2-norm, graph node order (right vector: Ax = rho x)
+  double lower_bound = 0.0;    // Collatz-Wielandt bounds of `vector`
   double upper_bound = 0.0;
   int iterations = 0;
-  bool converged = false;       // relative gap <= tolerance
-  bool primitive = false;       // graph period == 1
-  double relative_gap() const { return upper_bound > 0 ? (upper_bound - lower_bound) / upper_bound : 0.0; }
+  bool converged = false;  // relative gap <= tolerance
+  bool primitive = false;  // graph period == 1
+  double relative_gap() const {
+    return upper_bound > 0 ? (upper_bound - lower_bound) / upper_bound : 0.0;
+  }
 };
 
 // Right Perron vector: (A x)_i = sum_{k in row i} weights[k] x_{in_neighbours[k]}.

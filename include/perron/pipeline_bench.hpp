@@ -21,8 +21,8 @@ struct PipelineBenchOptions {
   double atol = 1e-9;
   int repetitions = 3;
   std::string method = "dormand-prince-7-4-5";  // an ARKODE explicit table (simulator.hpp)
-  std::optional<std::string> controller;         // SolverOptions::controller (empty: ARKODE's)
-  std::optional<double> error_bias;              // SolverOptions::error_bias (empty: ARKODE's)
+  std::optional<std::string> controller;        // SolverOptions::controller (empty: ARKODE's)
+  std::optional<double> error_bias;             // SolverOptions::error_bias (empty: ARKODE's)
   // Throws InputError naming the violated constraint.
   void validate() const;
 };
@@ -30,7 +30,7 @@ struct PipelineBenchOptions {
 struct PipelineBenchReport {
   std::int64_t nodes = 0;
   std::int64_t links = 0;
-  int threads = 1;  // OpenMP threads the right-hand side may use (1 without OpenMP)
+  int threads = 1;              // OpenMP threads the right-hand side may use (1 without OpenMP)
   double generate_s = 0;        // graph + capacities
   double scc_s = 0;             // strongly_connected_components
   double perron_root_s = 0;     // perron_root of Z, certified relative gap <= 1e-10

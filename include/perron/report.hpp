@@ -21,8 +21,8 @@ struct ModelStability {
   LoopSpectrum reactive;
   SecondOrderAnalysis soc;
   bool all_stable() const {
-    const bool soc_ok = spectra_computed ? soc.closed_loop.stable && soc.condition_holds.value_or(true)
-                                         : true;
+    const bool soc_ok =
+        spectra_computed ? soc.closed_loop.stable && soc.condition_holds.value_or(true) : true;
     return voltage.stable && reactive.stable && soc_ok;
   }
 };

@@ -35,13 +35,13 @@ struct SolverOptions {
   double rtol = 1e-8;
   double atol = 1e-10;
   std::string method = "dormand-prince-7-4-5";  // any ARKODE explicit table, see simulator.hpp
-  long max_steps = 1000000;             // per output interval
+  long max_steps = 1000000;                     // per output interval
   // Step-size controller (ARKODE's adaptivity methods) "pid", "pi" or "i" (the elementary
   // controller of most other codes, e.g. scipy's RK45), and ARKODE's error bias (the estimated
   // error is multiplied by it before the step is chosen). Empty: ARKODE's defaults.
   std::optional<std::string> controller;
   std::optional<double> error_bias;
-  void validate() const;                // throws InputError naming the violated constraint
+  void validate() const;  // throws InputError naming the violated constraint
 };
 
 struct Scenario {
@@ -53,13 +53,13 @@ struct Scenario {
   double reference_voltage = 1.0;
   std::vector<AgentSpec> agents;
   std::vector<Link> links;
-  std::vector<int> link_lines;      // lines of [[link]] entries (empty for an edges file)
-  std::string links_file;           // the [graph] edges file, when links come from one
+  std::vector<int> link_lines;  // lines of [[link]] entries (empty for an edges file)
+  std::string links_file;       // the [graph] edges file, when links come from one
   ControlGains gains;
   std::optional<double> eigenvalue;  // default rho(Z)
   SolverOptions solver;
-  std::vector<EventSpec> events;     // sorted by time (stable)
-  std::vector<std::string> record;   // agents whose traces are written; empty: all
+  std::vector<EventSpec> events;    // sorted by time (stable)
+  std::vector<std::string> record;  // agents whose traces are written; empty: all
 };
 
 Scenario parse_scenario(std::string_view toml_text, const std::string& file_name);

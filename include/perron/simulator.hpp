@@ -26,8 +26,8 @@ struct SimulationOptions {
   double output_interval = 0.01;
   double settling_tolerance = 1e-3;
   SolverOptions solver;
-  std::vector<Event> events;        // any order; applied in time order
-  std::vector<NodeIndex> record;    // agents whose traces are kept; empty: all
+  std::vector<Event> events;      // any order; applied in time order
+  std::vector<NodeIndex> record;  // agents whose traces are kept; empty: all
   // Keep no trace at all (times are still kept, rows are empty; objectives are still tracked).
   // Takes precedence over `record`. For large runs and benchmarks.
   bool record_none = false;
@@ -64,9 +64,9 @@ struct SimulationResult {
   ObjectiveSummary soc;                // final_values E; measure: max_ij |E_i - E_j|
   ObjectiveSummary active;             // final_values P; measure: max_ij |KP_i P_i - KP_j P_j|
   std::optional<SocExcursion> soc_out_of_range;  // first sample with E outside [0, 1]
-  bool completed = false;              // reached the end of the horizon
+  bool completed = false;                        // reached the end of the horizon
   bool diverged = false;
-  std::string failure;                 // why not completed (solver flag, divergence)
+  std::string failure;  // why not completed (solver flag, divergence)
   double end_time = 0.0;
   long steps = 0, rhs_evaluations = 0;
 };

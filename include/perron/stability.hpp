@@ -39,10 +39,10 @@ struct FirstOrderLoop {
 struct LoopSpectrum {
   // Eigenvalues of the closed-loop matrix (all of them when dense, else the rightmost few).
   std::vector<std::complex<double>> eigenvalues;
-  bool complete = false;            // eigenvalues holds the whole spectrum
-  int structural_zero_modes = 0;    // excluded from the abscissa (leaderless: 1; 2nd order: 2)
-  double spectral_abscissa = 0.0;   // max Re over non-structural eigenvalues
-  double decay_rate = 0.0;          // -spectral_abscissa
+  bool complete = false;           // eigenvalues holds the whole spectrum
+  int structural_zero_modes = 0;   // excluded from the abscissa (leaderless: 1; 2nd order: 2)
+  double spectral_abscissa = 0.0;  // max Re over non-structural eigenvalues
+  double decay_rate = 0.0;         // -spectral_abscissa
   // spectral_abscissa < -1e-10 * scale (scale = infinity norm of the closed-loop matrix), so that
   // a numerically zero extra mode (e.g. a graph that is not strongly connected) is not "stable".
   bool stable = false;
@@ -64,15 +64,15 @@ struct SecondOrderLoop {
   double energy_gain = 1.0;  // kE (position gain; the paper's k2 in eq. Eu)
   double time_scale = 1.0;   // T in dE/dt = -(1/T) KP P
   NodeIndex dense_max_nodes = kDenseSpectrumMaxNodes;  // as in FirstOrderLoop
-  int rightmost_count = 6;                              // as in FirstOrderLoop
+  int rightmost_count = 6;                             // as in FirstOrderLoop
 };
 
 struct SecondOrderAnalysis {
-  LoopSpectrum closed_loop;                 // eigenvalues of the 2n x 2n closed loop
-  std::optional<double> gain_bound;         // max_j Im(mu)^2 / (-Re(mu) |mu|^2); empty if unknown
-  double gain_ratio = 0.0;                  // kP^2 T / kE
-  std::optional<bool> condition_holds;      // gain_ratio > gain_bound
-  std::optional<double> min_power_gain;     // sqrt(gain_bound kE / T): the smallest stable kP
+  LoopSpectrum closed_loop;              // eigenvalues of the 2n x 2n closed loop
+  std::optional<double> gain_bound;      // max_j Im(mu)^2 / (-Re(mu) |mu|^2); empty if unknown
+  double gain_ratio = 0.0;               // kP^2 T / kE
+  std::optional<bool> condition_holds;   // gain_ratio > gain_bound
+  std::optional<double> min_power_gain;  // sqrt(gain_bound kE / T): the smallest stable kP
 };
 
 // Dense: closed-form roots from the eigenvalues of -L. If -L has a second (numerically) zero

@@ -33,11 +33,11 @@ inline constexpr LinkIndex kPinvMaxLinks = 4000;
 inline constexpr NodeIndex kIndependentCertificateMaxNodes = 200000;
 
 struct WeightCertificate {
-  double max_residual = 0.0;   // max_i |(W v)_i - lambda v_i| / (lambda v_i)
-  double min_weight = 0.0;     // min_k w_k (> 0)
-  double perron_root = 0.0;    // rho(W) computed independently by perron_root — equals lambda
-                               // (above kIndependentCertificateMaxNodes: the bracket's midpoint)
-  double perron_lower = 0.0;   // Collatz-Wielandt bounds on rho(W) from x = v
+  double max_residual = 0.0;  // max_i |(W v)_i - lambda v_i| / (lambda v_i)
+  double min_weight = 0.0;    // min_k w_k (> 0)
+  double perron_root = 0.0;   // rho(W) computed independently by perron_root — equals lambda
+                              // (above kIndependentCertificateMaxNodes: the bracket's midpoint)
+  double perron_lower = 0.0;  // Collatz-Wielandt bounds on rho(W) from x = v
   double perron_upper = 0.0;
   std::vector<double> left_vector;  // left Perron vector u of W with u . v = 1 (empty above
                                     // kIndependentCertificateMaxNodes)

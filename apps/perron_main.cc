@@ -113,8 +113,12 @@ class ProgressBar {
  public:
   ProgressBar(double duration, bool enabled)
       : duration_(duration), enabled_(enabled && ::isatty(2)) {}
-  ~ProgressBar() {
+  ~ProgressBar() { finish(); }
+  // Clears the bar so that later messages start on a clean line.
+  void finish() {
     if (drawn_) std::cerr << "\r" << std::string(60, ' ') << "\r" << std::flush;
+    drawn_ = false;
+    enabled_ = false;
   }
   void update(double t) {
     if (!enabled_) return;
@@ -171,6 +175,7 @@ int run_simulate(const SimulateArgs& args) {
   options.on_sample = [&progress](double t) { progress.update(t); };
   const perron::SimulationResult result =
       perron::simulate(model, perron::initial_state(scenario, model), options);
+  progress.finish();
 
   const fs::path out(args.out);
   std::error_code ec;

@@ -45,12 +45,6 @@ struct RuntimeFailure : std::runtime_error {
 
 json finite_or_null(double v) { return std::isfinite(v) ? json(v) : json(); }
 
-json complex_list(const std::vector<std::complex<double>>& values) {
-  json a = json::array();
-  for (const auto& z : values) a.push_back({finite_or_null(z.real()), finite_or_null(z.imag())});
-  return a;
-}
-
 json first_order_json(const perron::LoopSpectrum& s) {
   return {{"decay_rate", finite_or_null(s.decay_rate)},
           {"spectral_abscissa", finite_or_null(s.spectral_abscissa)},

@@ -16,15 +16,12 @@
 #include <vector>
 
 #include "perron/error.hpp"
+#include "test_support.hpp"
 
 namespace perron {
 namespace {
 
-std::vector<std::string> numbered_ids(int n) {
-  std::vector<std::string> ids;
-  for (int i = 0; i < n; ++i) ids.push_back("v" + std::to_string(i));
-  return ids;
-}
+std::vector<std::string> numbered_ids(int n) { return testing::numbered_ids(n, "v"); }
 
 // Out-adjacency lists (j -> i) from the graph, built without the library's transpose.
 std::vector<std::vector<NodeIndex>> out_lists(const Graph& g) {

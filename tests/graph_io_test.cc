@@ -17,6 +17,7 @@
 
 #include "perron/atomic_file.hpp"
 #include "perron/error.hpp"
+#include "test_support.hpp"
 
 namespace perron {
 namespace {
@@ -44,17 +45,7 @@ class GraphIo : public ::testing::Test {
   fs::path dir_;
 };
 
-// Runs `f`, which must throw InputError, and returns the error.
-template <typename F>
-InputError expect_input_error(F&& f) {
-  try {
-    f();
-  } catch (const InputError& e) {
-    return e;
-  }
-  ADD_FAILURE() << "expected InputError";
-  return InputError("none");
-}
+using testing::expect_input_error;
 
 bool contains(const std::string& haystack, const std::string& needle) {
   return haystack.find(needle) != std::string::npos;

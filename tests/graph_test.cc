@@ -12,15 +12,12 @@
 #include <vector>
 
 #include "perron/error.hpp"
+#include "test_support.hpp"
 
 namespace perron {
 namespace {
 
-std::vector<std::string> numbered_ids(int n) {
-  std::vector<std::string> ids;
-  for (int i = 0; i < n; ++i) ids.push_back("v" + std::to_string(i));
-  return ids;
-}
+std::vector<std::string> numbered_ids(int n) { return testing::numbered_ids(n, "v"); }
 
 // Distinct random links without self-loops, in random order.
 std::vector<Link> random_links(int n, int attempts, std::mt19937_64& rng) {
@@ -40,17 +37,7 @@ std::multiset<std::pair<NodeIndex, NodeIndex>> as_multiset(const std::vector<Lin
   return out;
 }
 
-// Runs `f`, which must throw InputError, and returns the error.
-template <typename F>
-InputError expect_input_error(F&& f) {
-  try {
-    f();
-  } catch (const InputError& e) {
-    return e;
-  }
-  ADD_FAILURE() << "expected InputError";
-  return InputError("none");
-}
+using testing::expect_input_error;
 
 TEST(Graph, CsrRowsSortedAndEveryLinkExactlyOnce) {
   std::mt19937_64 rng(20240601);

@@ -1,5 +1,7 @@
 #pragma once
 // Shared helpers for the test suite: seeded random graphs and small dense oracles.
+#include <gtest/gtest.h>
+
 #include <Eigen/Dense>
 #include <algorithm>
 #include <numeric>
@@ -8,6 +10,7 @@
 #include <string>
 #include <vector>
 
+#include "perron/error.hpp"
 #include "perron/graph.hpp"
 
 namespace perron::testing {
@@ -39,6 +42,18 @@ inline Graph random_strong_graph(int n, int extra, std::mt19937_64& rng,
     if (s != t && seen.insert({s, t}).second) links.push_back({s, t});
   }
   return Graph::from_links(numbered_ids(n, prefix), links);
+}
+
+// Runs `f`, which must throw InputError, and returns the error (a test failure otherwise).
+template <typename F>
+InputError expect_input_error(F&& f) {
+  try {
+    f();
+  } catch (const InputError& e) {
+    return e;
+  }
+  ADD_FAILURE() << "expected InputError";
+  return InputError("none");
 }
 
 // The 4-agent example of the theory notes: links 1->2, 2->3, 3->4, 4->1, 1->3.

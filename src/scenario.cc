@@ -316,13 +316,18 @@ Scenario parse_scenario(std::string_view text, const std::string& file) {
         "reference)",
         file, agents.empty() ? 0 : line_of(*agents.front()));
   }
+  // One id -> index map for links, events and the edges file (a linear scan per [[link]]
+  // would make inline graphs quadratic).
+  std::unordered_map<std::string, NodeIndex> index;
+  index.reserve(s.agents.size());
+  for (std::size_t i = 0; i < s.agents.size(); ++i)
+    index.emplace(s.agents[i].id, static_cast<NodeIndex>(i));
   auto index_of = [&](const TableReader& r, std::string_view key) -> NodeIndex {
     auto id = r.string(key);
     if (!id) r.fail("missing '" + std::string(key) + "'");
-    for (std::size_t i = 0; i < s.agents.size(); ++i) {
-      if (s.agents[i].id == *id) return static_cast<NodeIndex>(i);
-    }
-    r.fail(*r.node_or_table(key), "unknown agent '" + *id + "'");
+    const auto it = index.find(*id);
+    if (it == index.end()) r.fail(*r.node_or_table(key), "unknown agent '" + *id + "'");
+    return it->second;
   };
   const auto links = table_array(root, "link", file);
   if (edges_file && !links.empty())
@@ -332,9 +337,6 @@ Scenario parse_scenario(std::string_view text, const std::string& file) {
     // Read with the edge-list reader (its errors name the edge file's lines), then map its ids
     // onto the agents.
     const Graph g = read_edge_csv(*edges_file);
-    std::unordered_map<std::string, NodeIndex> index;
-    for (std::size_t i = 0; i < s.agents.size(); ++i)
-      index.emplace(s.agents[i].id, static_cast<NodeIndex>(i));
     std::vector<NodeIndex> map(static_cast<std::size_t>(g.num_nodes()));
     for (NodeIndex i = 0; i < g.num_nodes(); ++i) {
       auto it = index.find(g.id(i));

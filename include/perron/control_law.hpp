@@ -13,7 +13,10 @@
 //   dP_i/dt = kP ( (1/lP) sum_j wP_ij P_j - P_i ) + kE ( (1/lP) sum_j wP_ij Ed_j - Ed_i )
 // where lV, lQ, lP are the eigenvalues the weights were designed for (= rho(W), the paper's
 // rho for the default design; the paper omits it in eq. Eu).
+#include <cstdint>
 #include <span>
+
+#include "perron/types.hpp"
 
 namespace perron {
 
@@ -47,12 +50,22 @@ struct AgentDerivative {
   double vn = 0.0, q = 0.0, e = 0.0, p = 0.0;
 };
 
-// What agent j sends to its out-neighbours each time.
+// Who sent a message, which one it is and when: what a receiver needs to keep the latest
+// message per sender, to reject replays and reordering, and to know the age of what it uses.
+struct MessageStamp {
+  NodeIndex sender = -1;       // the sending agent's index in the fleet
+  std::uint64_t sequence = 0;  // per sender, strictly increasing
+  double send_time = 0.0;      // sender's clock, s
+};
+
+// What agent j sends to its out-neighbours each time: the payload the law needs, plus its
+// stamp (left default by make_message; the simulators and runtimes that need it set it).
 struct AgentMessage {
   double v = 0.0;   // V_j
   double q = 0.0;   // Q_j
   double p = 0.0;   // P_j
   double ed = 0.0;  // Ed_j = (E0 - E_j) / KP_j
+  MessageStamp stamp;
 };
 
 // The receiving side's weighted neighbour averages, (1/l) sum_j w_ij m_j, one per loop.

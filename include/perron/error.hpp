@@ -31,4 +31,21 @@ class InputError : public std::runtime_error {
   int line_;
 };
 
+// A computation the caller needs did not succeed (e.g. a Perron root that did not converge, a
+// linear solve that failed) and the operation cannot go on without it. The CLI prints it as one
+// line and exits with code 1. Functions whose *result* is a numerical outcome report it as a
+// value instead (converged = false, stable = false); this is for the cases where there is no
+// honest value to return.
+class NumericalFailure : public std::runtime_error {
+ public:
+  explicit NumericalFailure(const std::string& message, std::string file = {})
+      : std::runtime_error(message), file_(std::move(file)) {}
+  const std::string& file() const { return file_; }
+  // "FILE: message" or "message".
+  std::string located() const { return file_.empty() ? what() : file_ + ": " + what(); }
+
+ private:
+  std::string file_;
+};
+
 }  // namespace perron

@@ -46,7 +46,7 @@ int main(int argc, char** argv) {
   } catch (const perron::InputError& e) {
     std::cerr << "perron: error: " << e.located() << "\n";
     return kExitInput;
-  } catch (const perron::NumericalFailure& e) {
+  } catch (const perron::RunFailure& e) {
     std::cerr << "perron: error: " << e.located() << "\n";
     return kExitRuntime;
   } catch (const std::exception& e) {

@@ -101,8 +101,8 @@ std::string summary_json(const Scenario& scenario, const ClosedLoopModel& model,
   j["eigenvalue"] = model.voltage_design.eigenvalue;
   json events = json::array();
   for (const auto& e : scenario.events) {
-    events.push_back({{"time", e.time},
-                      {"kind", e.kind == EventKind::kLoad ? "load" : "reference"},
+    events.push_back({{"time", e.event.time},
+                      {"kind", e.event.kind == EventKind::kLoad ? "load" : "reference"},
                       {"agent", e.agent ? json(*e.agent) : json()}});
   }
   j["events"] = events;
@@ -141,52 +141,6 @@ std::string summary_json(const Scenario& scenario, const ClosedLoopModel& model,
               {"rtol", scenario.solver.rtol},
               {"atol", scenario.solver.atol}};
   return j.dump(2) + "\n";
-}
-
-std::vector<double> initial_state(const Scenario& scenario, const ClosedLoopModel& model) {
-  std::vector<AgentState> states(scenario.agents.size());
-  for (std::size_t i = 0; i < states.size(); ++i) {
-    const AgentSpec& a = scenario.agents[i];
-    states[i] = {a.v0 + model.agents[i].droop_q * a.q0, a.q0, a.soc0, a.p0};
-  }
-  return pack_state(states);
-}
-
-ClosedLoopModel scenario_model(const Scenario& scenario) {
-  std::vector<AgentParameters> params;
-  params.reserve(scenario.agents.size());
-  for (const auto& a : scenario.agents) params.push_back(a.parameters);
-  try {
-    return build_closed_loop(scenario_graph(scenario), std::move(params), scenario.gains,
-                             scenario.eigenvalue);
-  } catch (const InputError& e) {
-    if (!e.file().empty()) throw;
-    throw InputError(e.what(), scenario.file);
-  }
-}
-
-SimulationOptions scenario_options(const Scenario& scenario, const ClosedLoopModel& model) {
-  SimulationOptions o;
-  o.duration = scenario.duration;
-  o.output_interval = scenario.output_interval;
-  o.settling_tolerance = scenario.settling_tolerance;
-  o.solver = scenario.solver;
-  for (const auto& e : scenario.events) {
-    Event ev;
-    ev.time = e.time;
-    ev.kind = e.kind;
-    ev.agent = e.agent ? *model.graph.find(*e.agent) : -1;
-    ev.dP = e.dP;
-    ev.dQ = e.dQ;
-    ev.value = e.value;
-    o.events.push_back(ev);
-  }
-  for (const auto& id : scenario.record) {
-    const auto i = model.graph.find(id);
-    if (!i) throw InputError("unknown agent '" + id + "' to record", scenario.file);
-    o.record.push_back(*i);
-  }
-  return o;
 }
 
 }  // namespace perron

@@ -388,8 +388,9 @@ Scenario parse_scenario(std::string_view text, const std::string& file) {
   }
   for (const toml::table* t : table_array(root, "event", file)) {
     TableReader r(*t, "[[event]]", file);
-    EventSpec e;
-    e.line = r.line();
+    EventSpec spec;
+    spec.line = r.line();
+    Event& e = spec.event;
     e.time = r.required_number("time");
     if (e.time < 0.0 || e.time > s.duration)
       r.fail(*r.node_or_table("time"),
@@ -399,28 +400,30 @@ Scenario parse_scenario(std::string_view text, const std::string& file) {
     if (kind == "load") {
       r.allow_only({"time", "kind", "agent", "dP", "dQ"});
       e.kind = EventKind::kLoad;
-      e.agent = r.string("agent");
-      if (!e.agent) r.fail("a load event needs 'agent'");
-      index_of(r, "agent");
+      spec.agent = r.string("agent");
+      if (!spec.agent) r.fail("a load event needs 'agent'");
+      e.agent = index_of(r, "agent");
       e.dP = r.number("dP", 0.0);
       e.dQ = r.number("dQ", 0.0);
     } else if (kind == "reference") {
       r.allow_only({"time", "kind", "agent", "value"});
       e.kind = EventKind::kReference;
-      e.agent = r.string("agent");
-      if (e.agent && !s.agents[static_cast<std::size_t>(index_of(r, "agent"))].leader) {
+      spec.agent = r.string("agent");
+      e.agent = spec.agent ? index_of(r, "agent") : -1;
+      if (spec.agent && !s.agents[static_cast<std::size_t>(e.agent)].leader) {
         r.fail(*r.node_or_table("agent"),
-               "agent '" + *e.agent + "' is not a leader; only leaders receive the reference");
+               "agent '" + *spec.agent + "' is not a leader; only leaders receive the reference");
       }
       e.value = r.positive("value", r.required_number("value"));
     } else {
       r.fail(*r.node_or_table("kind"),
              "'kind' must be \"load\" or \"reference\", got \"" + kind + "\"");
     }
-    s.events.push_back(std::move(e));
+    s.events.push_back(std::move(spec));
   }
-  std::stable_sort(s.events.begin(), s.events.end(),
-                   [](const EventSpec& a, const EventSpec& b) { return a.time < b.time; });
+  std::stable_sort(s.events.begin(), s.events.end(), [](const EventSpec& a, const EventSpec& b) {
+    return a.event.time < b.event.time;
+  });
   if (const auto* t = subtable(root, "output", file)) {
     TableReader r(*t, "[output]", file);
     r.allow_only({"record"});
@@ -448,6 +451,43 @@ Graph scenario_graph(const Scenario& s) {
   for (const auto& a : s.agents) ids.push_back(a.id);
   return Graph::from_links(std::move(ids), s.links,
                            LinkOrigin{s.links_file.empty() ? s.file : s.links_file, s.link_lines});
+}
+
+std::vector<double> initial_state(const Scenario& scenario, const ClosedLoopModel& model) {
+  std::vector<AgentState> states(scenario.agents.size());
+  for (std::size_t i = 0; i < states.size(); ++i) {
+    const AgentSpec& a = scenario.agents[i];
+    states[i] = {a.v0 + model.agents[i].droop_q * a.q0, a.q0, a.soc0, a.p0};
+  }
+  return pack_state(states);
+}
+
+ClosedLoopModel scenario_model(const Scenario& scenario) {
+  std::vector<AgentParameters> params;
+  params.reserve(scenario.agents.size());
+  for (const auto& a : scenario.agents) params.push_back(a.parameters);
+  try {
+    return build_closed_loop(scenario_graph(scenario), std::move(params), scenario.gains,
+                             scenario.eigenvalue);
+  } catch (const InputError& e) {
+    if (!e.file().empty()) throw;
+    throw InputError(e.what(), scenario.file);
+  }
+}
+
+SimulationOptions scenario_options(const Scenario& scenario, const ClosedLoopModel& model) {
+  SimulationOptions o;
+  o.duration = scenario.duration;
+  o.output_interval = scenario.output_interval;
+  o.settling_tolerance = scenario.settling_tolerance;
+  o.solver = scenario.solver;
+  for (const auto& e : scenario.events) o.events.push_back(e.event);
+  for (const auto& id : scenario.record) {
+    const auto i = model.graph.find(id);
+    if (!i) throw InputError("unknown agent '" + id + "' to record", scenario.file);
+    o.record.push_back(*i);
+  }
+  return o;
 }
 
 }  // namespace perron

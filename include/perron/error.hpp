@@ -4,8 +4,10 @@
 // (file and line omitted where they have no meaning) and exits with code 2.
 // Numerical outcomes (not converged, unstable) are never exceptions: they are values in the
 // result objects of the functions that compute them.
+#include <cstdio>
 #include <stdexcept>
 #include <string>
+#include <string_view>
 
 namespace perron {
 
@@ -31,14 +33,15 @@ class InputError : public std::runtime_error {
   int line_;
 };
 
-// A computation the caller needs did not succeed (e.g. a Perron root that did not converge, a
-// linear solve that failed) and the operation cannot go on without it. The CLI prints it as one
-// line and exits with code 1. Functions whose *result* is a numerical outcome report it as a
-// value instead (converged = false, stable = false); this is for the cases where there is no
-// honest value to return.
-class NumericalFailure : public std::runtime_error {
+// A numerical or run-time failure that is not the input's fault: a computation the caller
+// needs did not succeed (a Perron root that did not converge, a linear solve that failed) and
+// the operation cannot go on without it, or the environment refused (an output that cannot be
+// written). The CLI prints it as one line and exits with code 1. Functions whose *result* is a
+// numerical outcome report it as a value instead (converged = false, stable = false); this is
+// for the cases where there is no honest value to return.
+class RunFailure : public std::runtime_error {
  public:
-  explicit NumericalFailure(const std::string& message, std::string file = {})
+  explicit RunFailure(const std::string& message, std::string file = {})
       : std::runtime_error(message), file_(std::move(file)) {}
   const std::string& file() const { return file_; }
   // "FILE: message" or "message".
@@ -47,5 +50,24 @@ class NumericalFailure : public std::runtime_error {
  private:
   std::string file_;
 };
+
+// `text` with every control byte (< 0x20, 0x7f) written as \xNN, so that an id or a line
+// from an input can be quoted in a one-line message without breaking the line or sending
+// escape sequences to a terminal.
+inline std::string printable(std::string_view text) {
+  std::string out;
+  out.reserve(text.size());
+  for (const char c : text) {
+    const auto u = static_cast<unsigned char>(c);
+    if (u < 0x20 || u == 0x7f) {
+      char buf[5];
+      std::snprintf(buf, sizeof buf, "\\x%02x", u);
+      out += buf;
+    } else {
+      out += c;
+    }
+  }
+  return out;
+}
 
 }  // namespace perron

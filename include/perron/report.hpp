@@ -36,11 +36,4 @@ std::string timeseries_csv(const ClosedLoopModel& model, const SimulationResult&
 std::string summary_json(const Scenario& scenario, const ClosedLoopModel& model,
                          const SimulationResult& result, const ModelStability& stability);
 
-// Initial state of a scenario: Vn = v0 + KQ q0 (so that V(0) = v0), Q = q0, E = soc0, P = p0.
-std::vector<double> initial_state(const Scenario& scenario, const ClosedLoopModel& model);
-
-// The model and the simulation options a scenario describes.
-ClosedLoopModel scenario_model(const Scenario& scenario);
-SimulationOptions scenario_options(const Scenario& scenario, const ClosedLoopModel& model);
-
 }  // namespace perron

@@ -7,8 +7,10 @@
 #include <string_view>
 #include <vector>
 
+#include "perron/closed_loop.hpp"
 #include "perron/control_law.hpp"
 #include "perron/graph.hpp"
+#include "perron/simulator.hpp"
 
 namespace perron {
 
@@ -20,28 +22,11 @@ struct AgentSpec {
   int line = 0;
 };
 
-enum class EventKind { kLoad, kReference };
-
+// An [[event]] entry: the simulator's event (agent index resolved) plus where it came from.
 struct EventSpec {
-  double time = 0.0;
-  EventKind kind = EventKind::kLoad;
+  Event event;
   std::optional<std::string> agent;  // load: required; reference: empty means every leader
-  double dP = 0.0, dQ = 0.0;         // load step picked up by the agent's primary droop
-  double value = 0.0;                // reference: the new Vr
   int line = 0;
-};
-
-struct SolverOptions {
-  double rtol = 1e-8;
-  double atol = 1e-10;
-  std::string method = "dormand-prince-7-4-5";  // any ARKODE explicit table, see simulator.hpp
-  long max_steps = 1000000;                     // per output interval
-  // Step-size controller (ARKODE's adaptivity methods) "pid", "pi" or "i" (the elementary
-  // controller of most other codes, e.g. scipy's RK45), and ARKODE's error bias (the estimated
-  // error is multiplied by it before the step is chosen). Empty: ARKODE's defaults.
-  std::optional<std::string> controller;
-  std::optional<double> error_bias;
-  void validate() const;  // throws InputError naming the violated constraint
 };
 
 struct Scenario {
@@ -71,5 +56,12 @@ std::string_view paper_case_toml();
 
 // The graph the scenario describes (links with their file lines for error messages).
 Graph scenario_graph(const Scenario& scenario);
+
+// Initial state of a scenario: Vn = v0 + KQ q0 (so that V(0) = v0), Q = q0, E = soc0, P = p0.
+std::vector<double> initial_state(const Scenario& scenario, const ClosedLoopModel& model);
+
+// The model and the simulation options a scenario describes.
+ClosedLoopModel scenario_model(const Scenario& scenario);
+SimulationOptions scenario_options(const Scenario& scenario, const ClosedLoopModel& model);
 
 }  // namespace perron

@@ -10,9 +10,23 @@
 #include <vector>
 
 #include "perron/closed_loop.hpp"
-#include "perron/scenario.hpp"
 
 namespace perron {
+
+enum class EventKind { kLoad, kReference };
+
+struct SolverOptions {
+  double rtol = 1e-8;
+  double atol = 1e-10;
+  std::string method = "dormand-prince-7-4-5";  // any ARKODE explicit table, see simulator.cc
+  long max_steps = 1000000;                     // per output interval
+  // Step-size controller (ARKODE's adaptivity methods) "pid", "pi" or "i" (the elementary
+  // controller of most other codes, e.g. scipy's RK45), and ARKODE's error bias (the estimated
+  // error is multiplied by it before the step is chosen). Empty: ARKODE's defaults.
+  std::optional<std::string> controller;
+  std::optional<double> error_bias;
+  void validate() const;  // throws InputError naming the violated constraint
+};
 
 struct Event {
   double time = 0.0;

@@ -62,9 +62,9 @@ int run_analyze(const AnalyzeArgs& args) {
     j["soc"] = second_order_json(st.soc);
     j["stable"] = st.all_stable();
     if (st.soc.gain_bound) {
-      SecondOrderLoop loop{&model.graph,           model.power_design.weights,
-                           model.power_design.eigenvalue, scenario.gains.k_power,
-                           scenario.gains.k_energy, scenario.gains.time_scale};
+      SecondOrderLoop loop{
+          &model.graph,           model.power_design.weights, model.power_design.eigenvalue,
+          scenario.gains.k_power, scenario.gains.k_energy,    scenario.gains.time_scale};
       const auto rec = recommend_power_gain(loop);
       j["soc"]["recommended"] = {{"k_power", rec.power_gain},
                                  {"k_energy", rec.energy_gain},
@@ -97,8 +97,9 @@ int run_analyze(const AnalyzeArgs& args) {
     j["pinned"] = first_order_json(
         analyze_first_order({&graph, d.weights, d.eigenvalue, pinning, args.k_first_order}));
     j["pinned"]["leader"] = graph.id(0);
-    SecondOrderLoop loop{&graph,         d.weights, d.eigenvalue, args.kP.value_or(1.0),
-                         args.kE.value_or(1.0), args.time_scale};
+    SecondOrderLoop loop{
+        &graph,         d.weights, d.eigenvalue, args.kP.value_or(1.0), args.kE.value_or(1.0),
+        args.time_scale};
     const SecondOrderAnalysis so = analyze_second_order(loop);
     j["second_order"] = second_order_json(so);
     j["second_order"]["k_power"] = loop.power_gain;

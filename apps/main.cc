@@ -25,7 +25,7 @@ int main(int argc, char** argv) {
       "analyses the closed loops and simulates the voltage, reactive-power and SoC controllers."};
   app.require_subcommand(1);
   app.set_version_flag("--version", "perron 0.1.0");
-  const std::vector<Runner> runners = {add_simulate(app), add_weights(app), add_centrality(app),
+  const std::vector<Runner> runners = {add_simulate(app), add_weights(app),  add_centrality(app),
                                        add_analyze(app),  add_generate(app), add_bench(app)};
   try {
     app.parse(argc, argv);

@@ -1,5 +1,7 @@
 // perron weights and perron centrality: weight design with its certificate, and the Perron
 // root and vector of a graph.
+#include "perron/weights.hpp"
+
 #include <fmt/core.h>
 
 #include <iostream>
@@ -12,7 +14,6 @@
 #include "perron/error.hpp"
 #include "perron/graph_io.hpp"
 #include "perron/perron_root.hpp"
-#include "perron/weights.hpp"
 
 namespace perron::cli {
 

@@ -1,7 +1,10 @@
 #include "perron/closed_loop.hpp"
 
+#include <fmt/format.h>
+
 #include <Eigen/IterativeLinearSolvers>
 #include <Eigen/SparseCore>
+#include <Eigen/SparseLU>
 #include <cassert>
 #include <cmath>
 #include <cstdio>
@@ -18,11 +21,7 @@ namespace perron {
 
 namespace {
 
-std::string num(double x) {
-  char buf[32];
-  std::snprintf(buf, sizeof buf, "%.17g", x);
-  return buf;
-}
+std::string num(double x) { return fmt::format("{}", x); }
 
 void require_positive(double value, const std::string& what) {
   if (!std::isfinite(value) || value <= 0.0) {
@@ -201,18 +200,32 @@ std::vector<double> model_references(const ClosedLoopModel& model) {
 std::vector<double> pack_state(std::span<const AgentState> states) {
   const std::size_t n = states.size();
   std::vector<double> x(kStateBlocks * n);
-  for (std::size_t i = 0; i < n; ++i) {
-    x[i] = states[i].vn;
-    x[n + i] = states[i].q;
-    x[2 * n + i] = states[i].e;
-    x[3 * n + i] = states[i].p;
-  }
+  const StateView view(x, n);
+  for (std::size_t i = 0; i < n; ++i) view.set_agent(i, states[i]);
   return x;
 }
 
 AgentState agent_state(std::span<const double> x, NodeIndex n, NodeIndex i) {
-  const auto nu = static_cast<std::size_t>(n), iu = static_cast<std::size_t>(i);
-  return {x[iu], x[nu + iu], x[2 * nu + iu], x[3 * nu + iu]};
+  return ConstStateView(x, static_cast<std::size_t>(n)).agent(static_cast<std::size_t>(i));
+}
+
+void AbstractFleetPlant::measure(std::span<const double> soc, std::span<const SetPoints> set_points,
+                                 std::span<Measurement> out) const {
+  for (std::size_t i = 0; i < out.size(); ++i) {
+    const SetPoints& sp = set_points[i];
+    out[i] = AbstractPlant::measure(model_.agents[i].droop_q, {sp.vn, sp.q, soc[i], sp.p});
+  }
+}
+
+void AbstractFleetPlant::derivative(std::span<const double> soc,
+                                    std::span<const SetPoints> set_points,
+                                    std::span<double> out) const {
+  for (std::size_t i = 0; i < out.size(); ++i) {
+    const SetPoints& sp = set_points[i];
+    out[i] = AbstractPlant::derivative(model_.agents[i].inv_capacity, model_.gains.time_scale,
+                                       {sp.vn, sp.q, soc[i], sp.p}, {})
+                 .e;
+  }
 }
 
 // OpenMP over agents, schedule(static): each row is summed by one thread in CSR order, so the
@@ -244,14 +257,16 @@ int rhs_threads(const ClosedLoopModel& model) {
 void rhs_structured(const ClosedLoopModel& model, std::span<const double> references,
                     std::span<const double> x, std::span<double> dx, double* msg) {
   const auto n = static_cast<std::size_t>(model.num_agents());
-  const double* xvn = x.data();
-  const double* xq = x.data() + n;
-  const double* xe = x.data() + 2 * n;
-  const double* xp = x.data() + 3 * n;
-  double* dvn = dx.data();
-  double* dq = dx.data() + n;
-  double* de = dx.data() + 2 * n;
-  double* dp = dx.data() + 3 * n;
+  const ConstStateView state(x, n);
+  const StateView rate(dx, n);
+  const double* xvn = state.vn().data();
+  const double* xq = state.q().data();
+  const double* xe = state.e().data();
+  const double* xp = state.p().data();
+  double* dvn = rate.vn().data();
+  double* dq = rate.q().data();
+  double* de = rate.e().data();
+  double* dp = rate.p().data();
   const AgentParameters* agents = model.agents.data();
   const LoopScales* ms = model.message_scales.data();
   const LoopScales* rs = model.row_scales.data();
@@ -266,7 +281,8 @@ void rhs_structured(const ClosedLoopModel& model, std::span<const double> refere
     PERRON_OMP_FOR
     for (std::ptrdiff_t jj = 0; jj < nn; ++jj) {
       const auto j = static_cast<std::size_t>(jj);
-      const AgentMessage m = make_message(agents[j], gains, {xvn[j], xq[j], xe[j], xp[j]});
+      const AgentMessage m =
+          make_message(agents[j], gains, AgentState{xvn[j], xq[j], xe[j], xp[j]});
       double* out = msg + 4 * j;
       out[0] = ms[j].v * m.v;
       out[1] = ms[j].q * m.q;
@@ -288,7 +304,8 @@ void rhs_structured(const ClosedLoopModel& model, std::span<const double> refere
       const NeighbourAverages avg{rs[i].v * sv, rs[i].q * sq, rs[i].p * sp, rs[i].p * se};
       AgentParameters a = agents[i];
       a.reference = refs[i];
-      const AgentDerivative d = agent_derivative(a, gains, {xvn[i], xq[i], xe[i], xp[i]}, avg);
+      const AgentDerivative d =
+          agent_derivative(a, gains, AgentState{xvn[i], xq[i], xe[i], xp[i]}, avg);
       dvn[i] = d.vn;
       dq[i] = d.q;
       de[i] = d.e;
@@ -305,8 +322,8 @@ void closed_loop_rhs_weighted(const ClosedLoopModel& model, std::span<const doub
   const auto n = static_cast<std::size_t>(model.num_agents());
   assert(x.size() == kStateBlocks * n && dx.size() == x.size() && workspace.size() >= 2 * n);
   assert(references.size() == n);
-  const double* q = x.data() + n;
-  const double* p = x.data() + 3 * n;
+  const ConstStateView state(x, n);
+  const StateView rate(dx, n);
   double* v = workspace.data();
   double* ed = workspace.data() + n;
   const auto offsets = model.graph.row_offsets();
@@ -322,8 +339,7 @@ void closed_loop_rhs_weighted(const ClosedLoopModel& model, std::span<const doub
     PERRON_OMP_FOR
     for (std::ptrdiff_t jj = 0; jj < nn; ++jj) {
       const auto j = static_cast<std::size_t>(jj);
-      const AgentState s{x[j], q[j], x[2 * n + j], p[j]};
-      const AgentMessage msg = make_message(model.agents[j], model.gains, s);
+      const AgentMessage msg = make_message(model.agents[j], model.gains, state.agent(j));
       v[j] = msg.v;
       ed[j] = msg.ed;
     }
@@ -335,18 +351,13 @@ void closed_loop_rhs_weighted(const ClosedLoopModel& model, std::span<const doub
         const auto j = static_cast<std::size_t>(nbrs[static_cast<std::size_t>(k)]);
         const auto ku = static_cast<std::size_t>(k);
         avg.v += wv[ku] * v[j];
-        avg.q += wq[ku] * q[j];
-        avg.p += wp[ku] * p[j];
+        avg.q += wq[ku] * state.q()[j];
+        avg.p += wp[ku] * state.p()[j];
         avg.ed += wp[ku] * ed[j];
       }
       AgentParameters a = model.agents[i];
       a.reference = references[i];
-      const AgentDerivative d =
-          agent_derivative(a, model.gains, {x[i], q[i], x[2 * n + i], p[i]}, avg);
-      dx[i] = d.vn;
-      dx[n + i] = d.q;
-      dx[2 * n + i] = d.e;
-      dx[3 * n + i] = d.p;
+      rate.set_derivative(i, agent_derivative(a, model.gains, state.agent(i), avg));
     }
   }
 }
@@ -377,41 +388,57 @@ void closed_loop_rhs(const ClosedLoopModel& model, std::span<const double> refer
 
 void closed_loop_rhs_agentwise(const ClosedLoopModel& model, std::span<const double> references,
                                std::span<const double> x, std::span<double> dx) {
-  const NodeIndex n = model.num_agents();
-  std::vector<AgentMessage> sent(static_cast<std::size_t>(n));
-  for (NodeIndex j = 0; j < n; ++j) {
-    sent[static_cast<std::size_t>(j)] =
-        make_message(model.agents[static_cast<std::size_t>(j)], model.gains, agent_state(x, n, j));
+  // The way separate agents would evaluate it: the plant is driven through its inputs (set
+  // points) and outputs (measurements); each agent builds its message from its measurement;
+  // each receiver gathers its neighbours' messages, accumulates them and runs the law on its
+  // own measurement; the set points move at the law's rates and the plant integrates its own
+  // state (the battery).
+  const auto n = static_cast<std::size_t>(model.num_agents());
+  const ConstStateView state(x, n);
+  const StateView rate(dx, n);
+  std::vector<SetPoints> set_points(n);
+  for (std::size_t i = 0; i < n; ++i) {
+    set_points[i] = {state.vn()[i], state.q()[i], state.p()[i]};
+  }
+  const AbstractFleetPlant plant(model);
+  std::vector<Measurement> measured(n);
+  plant.measure(state.e(), set_points, measured);
+  std::vector<AgentMessage> sent(n);
+  for (std::size_t j = 0; j < n; ++j) {
+    sent[j] = make_message(model.agents[j], model.gains, measured[j]);
+    sent[j].stamp.sender = static_cast<NodeIndex>(j);
   }
   const auto offsets = model.graph.row_offsets();
   std::vector<AgentMessage> inbox;
-  for (NodeIndex i = 0; i < n; ++i) {
-    const auto iu = static_cast<std::size_t>(i);
+  for (std::size_t i = 0; i < n; ++i) {
     inbox.clear();
-    for (NodeIndex j : model.graph.in_neighbours(i))
+    for (NodeIndex j : model.graph.in_neighbours(static_cast<NodeIndex>(i)))
       inbox.push_back(sent[static_cast<std::size_t>(j)]);
-    const auto b = static_cast<std::size_t>(offsets[iu]);
+    const auto b = static_cast<std::size_t>(offsets[i]);
     const auto len = inbox.size();
     const NeighbourAverages avg =
         accumulate_messages(inbox, std::span<const double>(model.scaled_voltage).subspan(b, len),
                             std::span<const double>(model.scaled_reactive).subspan(b, len),
                             std::span<const double>(model.scaled_power).subspan(b, len));
-    AgentParameters a = model.agents[iu];
-    a.reference = references[iu];
-    const AgentDerivative d = agent_derivative(a, model.gains, agent_state(x, n, i), avg);
-    const auto nu = static_cast<std::size_t>(n);
-    dx[iu] = d.vn;
-    dx[nu + iu] = d.q;
-    dx[2 * nu + iu] = d.e;
-    dx[3 * nu + iu] = d.p;
+    AgentParameters a = model.agents[i];
+    a.reference = references[i];
+    const SetPointRates r = secondary_rates(a, model.gains, measured[i], avg);
+    rate.vn()[i] = r.vn;
+    rate.q()[i] = r.q;
+    rate.p()[i] = r.p;
   }
+  plant.derivative(state.e(), set_points, rate.e());
 }
 
 std::vector<double> voltage_equilibrium(const ClosedLoopModel& model,
                                         std::span<const double> references) {
-  // (I + B - Wv/l) V = B (kappa o Vr). The matrix is a non-singular M-matrix (irreducible,
-  // weakly row diagonally dominant with at least one strict row), so BiCGSTAB with a diagonal
-  // preconditioner converges; it is sparse, O(m) per iteration.
+  // (I + B - Wv/l) V = B (kappa o Vr). With Wv v = l v (v = kappa), D = diag(v) makes
+  // D^-1 (I + B - Wv/l) D row diagonally dominant in the weighted sense (its off-diagonal row
+  // sums are exactly 1), strictly in the leaders' rows; on an irreducible pattern the matrix is
+  // therefore a non-singular M-matrix (I + B - Wv/l itself is not row diagonally dominant unless
+  // v is constant). BiCGSTAB with a diagonal preconditioner solves it in O(m) per iteration;
+  // its answer is accepted only when the residual, recomputed here, is small, else a sparse LU
+  // solves it; a failure of both is a RunFailure, never a silently wrong V*.
   const auto n = static_cast<std::size_t>(model.num_agents());
   using SpMat = Eigen::SparseMatrix<double, Eigen::RowMajor, std::int64_t>;
   std::vector<Eigen::Triplet<double, std::int64_t>> triplets;
@@ -430,6 +457,16 @@ std::vector<double> voltage_equilibrium(const ClosedLoopModel& model,
   }
   SpMat a(static_cast<std::int64_t>(n), static_cast<std::int64_t>(n));
   a.setFromTriplets(triplets.begin(), triplets.end());
+  // Accept a solution whose residual is at the rounding level of the data:
+  // ||A v - b|| <= 1e-12 (||A|| ||v|| + ||b||) in the infinity norm (||A||_inf <= 2 + 2 max b).
+  double norm_a = 0.0;
+  for (std::size_t i = 0; i < n; ++i) norm_a = std::max(norm_a, 2.0 + model.agents[i].pinning_gain);
+  auto accurate = [&](const Eigen::VectorXd& v) {
+    if (!v.allFinite()) return false;
+    const double bound =
+        1e-12 * (norm_a * v.cwiseAbs().maxCoeff() + rhs.cwiseAbs().maxCoeff()) + 1e-300;
+    return (a * v - rhs).cwiseAbs().maxCoeff() <= bound;
+  };
   Eigen::BiCGSTAB<SpMat> solver;
   solver.setTolerance(1e-13);
   solver.setMaxIterations(20000);
@@ -445,6 +482,18 @@ std::vector<double> voltage_equilibrium(const ClosedLoopModel& model,
     guess[static_cast<Eigen::Index>(i)] = model.agents[i].kappa * ref_sum / b_sum;
   }
   Eigen::VectorXd sol = solver.solveWithGuess(rhs, guess);
+  if (solver.info() != Eigen::Success || !accurate(sol)) {
+    const Eigen::SparseMatrix<double> col(a);
+    Eigen::SparseLU<Eigen::SparseMatrix<double>> lu(col);
+    if (lu.info() == Eigen::Success) sol = lu.solve(rhs);
+    if (lu.info() != Eigen::Success || !accurate(sol)) {
+      throw RunFailure(fmt::format(
+          "voltage equilibrium: (I + B - W/l) V = B kappa Vr not solved (BiCGSTAB: {} after {} "
+          "iterations, estimated error {}; sparse LU: {})",
+          solver.info() == Eigen::Success ? "converged" : "did not converge", solver.iterations(),
+          solver.error(), lu.info() == Eigen::Success ? "inaccurate" : lu.lastErrorMessage()));
+    }
+  }
   return std::vector<double>(sol.data(), sol.data() + sol.size());
 }
 

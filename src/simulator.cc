@@ -1,14 +1,17 @@
 #include "perron/simulator.hpp"
 
 #include <arkode/arkode_erkstep.h>
+#include <fmt/format.h>
 #include <nvector/nvector_serial.h>
 #include <sundials/sundials_context.h>
 #include <sys/mman.h>
 
 #include <algorithm>
 #include <cassert>
+#include <charconv>
 #include <cmath>
 #include <cstdlib>
+#include <limits>
 #include <map>
 #include <memory>
 #include <new>
@@ -34,11 +37,8 @@ const std::map<std::string, ARKODE_ERKTableID>& erk_tables() {
   return tables;
 }
 
-std::string num(double x) {
-  char buf[32];
-  std::snprintf(buf, sizeof buf, "%.17g", x);
-  return buf;
-}
+// Shortest round-trip form (fmt's default for doubles).
+std::string num(double x) { return fmt::format("{}", x); }
 
 // A buffer of doubles on 2 MB boundaries, advised to use transparent huge pages when large:
 // the structured RHS gathers one 32-byte message per link from it at random, and with 4 KB
@@ -163,24 +163,31 @@ struct SettlingTracker {
 }  // namespace
 
 void SolverOptions::validate() const {
-  if (!std::isfinite(rtol) || rtol <= 0.0 || rtol >= 1.0) {
-    throw InputError("solver.rtol must be in (0, 1), got " + num(rtol));
+  // Below ~1e-15 relative accuracy is under the rounding floor of the state (ARKODE would clamp
+  // it and warn); a subnormal atol makes the error weights 1/(rtol |y| + atol) overflow.
+  if (!std::isfinite(rtol) || rtol < kMinRelativeTolerance || rtol >= 1.0) {
+    throw InputError(
+        fmt::format("solver.rtol must be in [{}, 1), got {}", kMinRelativeTolerance, rtol));
   }
-  if (!std::isfinite(atol) || atol <= 0.0) {
-    throw InputError("solver.atol must be finite and > 0, got " + num(atol));
+  if (!std::isfinite(atol) || atol < kMinAbsoluteTolerance) {
+    throw InputError(
+        fmt::format("solver.atol must be finite and >= {}, got {}", kMinAbsoluteTolerance, atol));
   }
   if (!erk_tables().contains(method)) {
     std::string names;
     for (const auto& [name, id] : erk_tables()) names += (names.empty() ? "" : ", ") + name;
-    throw InputError("solver.method '" + method + "' is not one of: " + names);
+    throw InputError("solver.method '" + printable(method) + "' is not one of: " + names);
   }
   if (max_steps <= 0)
     throw InputError("solver.max_steps must be > 0, got " + std::to_string(max_steps));
   if (controller && *controller != "pid" && *controller != "pi" && *controller != "i") {
-    throw InputError("solver.controller '" + *controller + "' is not one of: pid, pi, i");
+    throw InputError("solver.controller '" + printable(*controller) +
+                     "' is not one of: pid, pi, i");
   }
-  if (error_bias && (!std::isfinite(*error_bias) || *error_bias < 1.0)) {
-    throw InputError("solver.error_bias must be >= 1, got " + num(*error_bias));
+  if (error_bias &&
+      (!std::isfinite(*error_bias) || *error_bias < 1.0 || *error_bias > kMaxErrorBias)) {
+    throw InputError(fmt::format("solver.error_bias must be >= 1 and <= {}, got {}", kMaxErrorBias,
+                                 *error_bias));
   }
 }
 
@@ -191,11 +198,15 @@ void SimulationOptions::validate(NodeIndex num_agents) const {
   if (!std::isfinite(output_interval) || output_interval <= 0.0 || output_interval > duration) {
     throw InputError("output_interval must be in (0, duration], got " + num(output_interval));
   }
-  if (duration / output_interval > 1e8) {
-    throw InputError("duration / output_interval exceeds 1e8 samples");
+  if (duration / output_interval > kMaxOutputSamples) {
+    throw InputError(fmt::format("duration / output_interval = {} exceeds {} output samples",
+                                 duration / output_interval, kMaxOutputSamples));
   }
   if (!std::isfinite(settling_tolerance) || settling_tolerance <= 0.0) {
     throw InputError("settling_tolerance must be finite and > 0, got " + num(settling_tolerance));
+  }
+  if (!std::isfinite(divergence_limit) || divergence_limit <= 0.0) {
+    throw InputError("divergence_limit must be finite and > 0, got " + num(divergence_limit));
   }
   solver.validate();
   for (const Event& e : events) {
@@ -207,16 +218,87 @@ void SimulationOptions::validate(NodeIndex num_agents) const {
     if (!std::isfinite(e.dP) || !std::isfinite(e.dQ) || !std::isfinite(e.value)) {
       throw InputError("event values must be finite");
     }
+    // A step larger than the divergence guard would end the run at the next sample: refuse it
+    // up front instead.
+    if (std::abs(e.dP) > divergence_limit || std::abs(e.dQ) > divergence_limit ||
+        std::abs(e.value) > divergence_limit) {
+      throw InputError(fmt::format(
+          "event at t = {}: |dP|, |dQ| and |value| must not exceed the divergence limit {}", e.time,
+          divergence_limit));
+    }
   }
   for (NodeIndex r : record) {
     if (r < 0 || r >= num_agents) throw InputError("recorded agent index out of range");
   }
 }
 
+// t_k = k h, as the double nearest to the *decimal* product. h is taken in its shortest
+// round-trip decimal form m 10^e (0.1 -> 1e-1), so t_3 for h = 0.1 is the double nearest to 0.3,
+// the same double a user's "time = 0.3" parses to, and it prints as 0.3 (k * 0.1 in binary is
+// 0.30000000000000004). Falls back to k * h when the decimal product does not fit 128 bits.
+double output_grid_time(long k, double h) {
+  char buf[64];
+  const auto res = std::to_chars(buf, buf + sizeof buf, h, std::chars_format::scientific);
+  const std::string_view text(buf, static_cast<std::size_t>(res.ptr - buf));
+  const std::size_t e_pos = text.find('e');
+  unsigned __int128 mantissa = 0;
+  int digits_after_point = 0;
+  bool after_point = false;
+  for (std::size_t c = 0; c < e_pos; ++c) {
+    if (text[c] == '.') {
+      after_point = true;
+      continue;
+    }
+    mantissa = mantissa * 10 + static_cast<unsigned>(text[c] - '0');
+    if (after_point) ++digits_after_point;
+  }
+  int exponent = 0;
+  std::from_chars(text.data() + e_pos + 1, text.data() + text.size(), exponent);
+  exponent -= digits_after_point;
+  const unsigned __int128 product = mantissa * static_cast<unsigned __int128>(k);
+  if (k < 0 || (k != 0 && product / static_cast<unsigned __int128>(k) != mantissa)) {
+    return static_cast<double>(k) * h;
+  }
+  char digits[64];
+  int len = 0;
+  unsigned __int128 v = product;
+  do {
+    digits[len++] = static_cast<char>('0' + static_cast<int>(v % 10));
+    v /= 10;
+  } while (v != 0);
+  std::string decimal(digits, digits + len);
+  std::reverse(decimal.begin(), decimal.end());
+  decimal += "e" + std::to_string(exponent);
+  double t = 0.0;
+  std::from_chars(decimal.data(), decimal.data() + decimal.size(), t);
+  return t;
+}
+
+std::vector<double> output_grid(double duration, double output_interval) {
+  // k_max = floor(duration / h) up to rounding: a duration that is a whole number of intervals
+  // in decimal (80 / 0.02) ends the grid exactly at duration.
+  const auto samples = static_cast<long>(std::floor(duration / output_interval + 1e-9));
+  std::vector<double> grid;
+  grid.reserve(static_cast<std::size_t>(samples) + 2);
+  for (long k = 0; k <= samples; ++k) {
+    const double t = output_grid_time(k, output_interval);
+    if (t > duration * (1.0 + 1e-12)) break;
+    grid.push_back(std::min(t, duration));
+  }
+  if (duration - grid.back() > kEventMergeTolerance * output_interval)
+    grid.push_back(duration);
+  else
+    grid.back() = duration;
+  return grid;
+}
+
 namespace {
 
 // One pass over the state: the objective measures, max |x|, finiteness and the first agent
 // with SoC outside [0, 1] (-1 if none).
+struct ObjectiveMeasures {
+  double voltage_error, reactive_spread, soc_spread, active_spread;
+};
 struct StateScan {
   ObjectiveMeasures measures{};
   double max_abs = 0.0;
@@ -227,10 +309,7 @@ struct StateScan {
 StateScan scan_state(const ClosedLoopModel& model, std::span<const double> x,
                      std::span<const double> voltage_target) {
   const auto n = static_cast<std::size_t>(model.num_agents());
-  const double* vn = x.data();
-  const double* xq = x.data() + n;
-  const double* xe = x.data() + 2 * n;
-  const double* xp = x.data() + 3 * n;
+  const ConstStateView state(x, n);
   const AgentParameters* agents = model.agents.data();
   const double* target = voltage_target.data();
   double v_err = 0.0;
@@ -241,36 +320,57 @@ StateScan scan_state(const ClosedLoopModel& model, std::span<const double> x,
   NodeIndex soc_excursion = -1;
   for (std::size_t i = 0; i < n; ++i) {
     const auto& a = agents[i];
-    const double q = xq[i], e = xe[i], p = xp[i];
-    const double v = vn[i] - a.droop_q * q;
+    const AgentState s = state.agent(i);
+    const double v = AbstractPlant::output_voltage(a.droop_q, s);
     v_err = std::max(v_err, std::abs(v - target[i]));
-    const double kq = a.droop_q * q;
-    const double kp = a.inv_capacity * p;
+    const double kq = a.droop_q * s.q;
+    const double kp = a.inv_capacity * s.p;
     kq_lo = std::min(kq_lo, kq), kq_hi = std::max(kq_hi, kq);
-    e_lo = std::min(e_lo, e), e_hi = std::max(e_hi, e);
+    e_lo = std::min(e_lo, s.e), e_hi = std::max(e_hi, s.e);
     kp_lo = std::min(kp_lo, kp), kp_hi = std::max(kp_hi, kp);
-    max_abs = std::max({max_abs, std::abs(vn[i]), std::abs(q), std::abs(e), std::abs(p)});
-    finite =
-        finite && std::isfinite(vn[i]) && std::isfinite(q) && std::isfinite(e) && std::isfinite(p);
-    if (soc_excursion < 0 && (e < 0.0 || e > 1.0)) soc_excursion = static_cast<NodeIndex>(i);
+    max_abs = std::max({max_abs, std::abs(s.vn), std::abs(s.q), std::abs(s.e), std::abs(s.p)});
+    finite = finite && std::isfinite(s.vn) && std::isfinite(s.q) && std::isfinite(s.e) &&
+             std::isfinite(s.p);
+    if (soc_excursion < 0 && (s.e < 0.0 || s.e > 1.0)) soc_excursion = static_cast<NodeIndex>(i);
   }
   return {{v_err, kq_hi - kq_lo, e_hi - e_lo, kp_hi - kp_lo}, max_abs, finite, soc_excursion};
 }
 
-}  // namespace
+// SUNDIALS reports errors and warnings through this handler instead of printing its own
+// multi-line blocks on stderr: the first error becomes the run's failure reason (one line),
+// warnings are counted.
+struct SolverMessages {
+  std::string error;
+  long warnings = 0;
+  std::string first_warning;
+};
 
-ObjectiveMeasures measure_objectives(const ClosedLoopModel& model, std::span<const double> x,
-                                     std::span<const double> voltage_target) {
-  return scan_state(model, x, voltage_target).measures;
+std::string one_line(const char* text) {
+  std::string out;
+  for (const char* c = text; c && *c; ++c) out += (*c == '\n' || *c == '\r') ? ' ' : *c;
+  return printable(out);
 }
+
+void on_solver_message(int error_code, const char* module, const char* function, char* msg,
+                       void* data) {
+  auto* m = static_cast<SolverMessages*>(data);
+  const std::string text = one_line(module) + " " + one_line(function) + ": " + one_line(msg);
+  if (error_code == ARK_WARNING) {
+    if (m->warnings++ == 0) m->first_warning = text;
+  } else if (m->error.empty()) {
+    m->error = text;
+  }
+}
+
+}  // namespace
 
 void apply_load_event(const ClosedLoopModel& model, const Event& event, std::span<double> x) {
   assert(event.kind == EventKind::kLoad && event.agent >= 0);
-  const auto n = static_cast<std::size_t>(model.num_agents());
+  const StateView state(x, static_cast<std::size_t>(model.num_agents()));
   const auto i = static_cast<std::size_t>(event.agent);
-  // Primary droop picks up the load at once; Vn (the secondary set point) is continuous.
-  x[n + i] += event.dQ;
-  x[3 * n + i] += event.dP;
+  AgentState s = state.agent(i);
+  AbstractPlant::pick_up_load(s, event.dP, event.dQ);
+  state.set_agent(i, s);
 }
 
 SimulationResult simulate(const ClosedLoopModel& model, std::span<const double> x0,
@@ -282,8 +382,20 @@ SimulationResult simulate(const ClosedLoopModel& model, std::span<const double> 
     throw InputError("initial state has size " + std::to_string(x0.size()) + ", expected " +
                      std::to_string(model.state_size()));
   }
-  for (double v : x0) {
-    if (!std::isfinite(v)) throw InputError("initial state must be finite");
+  {
+    const ConstStateView initial(x0, nu);
+    for (std::size_t i = 0; i < nu; ++i) {
+      const AgentState s = initial.agent(i);
+      for (double v : {s.vn, s.q, s.e, s.p}) {
+        if (!std::isfinite(v) || std::abs(v) > options.divergence_limit) {
+          throw InputError(fmt::format(
+              "initial state of agent '{}' (Vn = {}, Q = {}, E = {}, P = {}) must be finite and "
+              "within the divergence limit {}",
+              printable(model.graph.id(static_cast<NodeIndex>(i))), s.vn, s.q, s.e, s.p,
+              options.divergence_limit));
+        }
+      }
+    }
   }
 
   SimulationResult result;
@@ -294,13 +406,26 @@ SimulationResult simulate(const ClosedLoopModel& model, std::span<const double> 
       for (NodeIndex i = 0; i < n; ++i) result.recorded[static_cast<std::size_t>(i)] = i;
     }
   }
+  // Output grid and events on one time line. An event within kEventMergeTolerance output
+  // intervals of a grid time happens at that grid time (a user's "time = 0.3" with h = 0.1 is
+  // such a case in binary), so that no integration segment is shorter than rounding.
+  const std::vector<double> grid = output_grid(options.duration, options.output_interval);
+  const double merge = kEventMergeTolerance * options.output_interval;
   std::vector<Event> events = options.events;
+  for (Event& e : events) {
+    const auto k = static_cast<std::size_t>(
+        std::lround(std::min(e.time / options.output_interval, static_cast<double>(grid.size()))));
+    for (std::size_t c : {k == 0 ? 0 : k - 1, k, k + 1}) {
+      if (c < grid.size() && std::abs(e.time - grid[c]) <= merge) e.time = grid[c];
+    }
+  }
   std::stable_sort(events.begin(), events.end(),
                    [](const Event& a, const Event& b) { return a.time < b.time; });
 
   std::vector<double> references = model_references(model);
   std::vector<double> target = voltage_equilibrium(model, references);
   std::vector<double> x(x0.begin(), x0.end());
+  const StateView state(x, nu);
 
   const SettlingTracker fresh{options.settling_tolerance, std::nullopt, 0.0};
   SettlingTracker track_v = fresh, track_q = fresh, track_e = fresh, track_p = fresh;
@@ -333,7 +458,7 @@ SimulationResult simulate(const ClosedLoopModel& model, std::span<const double> 
     return any;
   };
 
-  // Samples the state at t; `scan` is scan_state(model, x, target) at this state.
+  // Samples the state at t (after any event at t); `scan` is scan_state(model, x, target).
   auto record = [&](double t, const StateScan& scan) {
     const ObjectiveMeasures& m = scan.measures;
     track_v.sample(t, m.voltage_error, last_event_time);
@@ -342,37 +467,66 @@ SimulationResult simulate(const ClosedLoopModel& model, std::span<const double> 
     track_p.sample(t, m.active_spread, last_event_time);
     if (!result.soc_out_of_range && scan.soc_excursion >= 0) {
       result.soc_out_of_range = SocExcursion{
-          scan.soc_excursion, t, x[2 * nu + static_cast<std::size_t>(scan.soc_excursion)]};
+          scan.soc_excursion, t, state.e()[static_cast<std::size_t>(scan.soc_excursion)]};
     }
     std::vector<double> row;
     if (!result.recorded.empty()) {
       row.reserve(5 * result.recorded.size());
-      for (NodeIndex i : result.recorded)
-        row.push_back(x[static_cast<std::size_t>(i)] -
-                      model.agents[static_cast<std::size_t>(i)].droop_q *
-                          x[nu + static_cast<std::size_t>(i)]);
-      for (NodeIndex i : result.recorded) row.push_back(x[nu + static_cast<std::size_t>(i)]);
-      for (NodeIndex i : result.recorded) row.push_back(x[static_cast<std::size_t>(i)]);
-      for (NodeIndex i : result.recorded) row.push_back(x[2 * nu + static_cast<std::size_t>(i)]);
-      for (NodeIndex i : result.recorded) row.push_back(x[3 * nu + static_cast<std::size_t>(i)]);
+      for (NodeIndex i : result.recorded) {
+        const auto iu = static_cast<std::size_t>(i);
+        row.push_back(AbstractPlant::output_voltage(model.agents[iu].droop_q, state.agent(iu)));
+      }
+      for (auto block : {state.q(), state.vn(), state.e(), state.p()}) {
+        for (NodeIndex i : result.recorded) row.push_back(block[static_cast<std::size_t>(i)]);
+      }
     }
     result.times.push_back(t);
     result.rows.push_back(std::move(row));
     if (options.on_sample) options.on_sample(t);
   };
 
+  auto finish = [&](const std::vector<double>& final_target) {
+    result.end_time = result.times.empty() ? 0.0 : result.times.back();
+    result.completed = result.failure.empty();
+    // Final values are the state where the run ended (non-finite entries, possible only after a
+    // solver failure, are written as null by the reports). Measures are those of the last sample.
+    result.voltage_target = final_target;
+    for (auto* o : {&result.voltage, &result.reactive, &result.soc, &result.active})
+      o->final_values.resize(nu);
+    for (std::size_t i = 0; i < nu; ++i) {
+      const AgentState s = state.agent(i);
+      result.voltage.final_values[i] = AbstractPlant::output_voltage(model.agents[i].droop_q, s);
+      result.reactive.final_values[i] = s.q;
+      result.soc.final_values[i] = s.e;
+      result.active.final_values[i] = s.p;
+    }
+    result.voltage.final_error = track_v.last;
+    result.reactive.final_error = track_q.last;
+    result.soc.final_error = track_e.last;
+    result.active.final_error = track_p.last;
+    result.voltage.settling_time = track_v.settling_time();
+    result.reactive.settling_time = track_q.settling_time();
+    result.soc.settling_time = track_e.settling_time();
+    result.active.settling_time = track_p.settling_time();
+    if (!result.completed) {
+      for (auto* o : {&result.voltage, &result.reactive, &result.soc, &result.active})
+        o->settling_time.reset();
+    }
+    return result;
+  };
+
   // SUNDIALS objects. The N_Vector wraps x's storage, so events edit x in place.
   SUNContext raw_ctx = nullptr;
   if (SUNContext_Create(nullptr, &raw_ctx) != 0) {
-    result.failure = "SUNContext_Create failed";
-    return result;
+    result.failure = "SUNDIALS: SUNContext_Create failed";
+    return finish(target);
   }
   std::unique_ptr<std::remove_pointer_t<SUNContext>, SunContextDeleter> sun_ctx(raw_ctx);
   std::unique_ptr<std::remove_pointer_t<N_Vector>, NVectorDeleter> y(
       N_VMake_Serial(static_cast<sunindextype>(x.size()), x.data(), raw_ctx));
   if (!y) {
-    result.failure = "N_VMake_Serial failed";
-    return result;
+    result.failure = "SUNDIALS: N_VMake_Serial failed";
+    return finish(target);
   }
   // Fused vector operations: a stage's y + h sum_j a_ij k_j is one pass over memory instead of
   // one scale plus one axpy per term (at 10^6 agents the vector algebra is memory bound).
@@ -383,63 +537,86 @@ SimulationResult simulate(const ClosedLoopModel& model, std::span<const double> 
   apply_events_until(0.0);
   record(0.0, scan_state(model, x, target));
   std::unique_ptr<void, ErkDeleter> mem(ERKStepCreate(arkode_rhs, 0.0, y.get(), raw_ctx));
-  ERKStepSStolerances(mem.get(), options.solver.rtol, options.solver.atol);
-  ERKStepSetTableNum(mem.get(), erk_tables().at(options.solver.method));
-  ERKStepSetUserData(mem.get(), &rhs_ctx);
-  ERKStepSetMaxNumSteps(mem.get(), options.solver.max_steps);
+  if (!mem) {
+    result.failure = "ARKODE: ERKStepCreate failed";
+    return finish(target);
+  }
+  SolverMessages messages;
+  // Every setter's flag is checked: a failure is the run's failure, never ignored.
+  auto setup = [&](const char* what, int flag) {
+    if (flag != ARK_SUCCESS && result.failure.empty()) {
+      result.failure = fmt::format("ARKODE {} failed with flag {}{}", what, flag,
+                                   messages.error.empty() ? "" : ": " + messages.error);
+    }
+  };
+  setup("ERKStepSetErrHandlerFn", ERKStepSetErrHandlerFn(mem.get(), on_solver_message, &messages));
+  setup("ERKStepSStolerances",
+        ERKStepSStolerances(mem.get(), options.solver.rtol, options.solver.atol));
+  setup("ERKStepSetTableNum",
+        ERKStepSetTableNum(mem.get(), erk_tables().at(options.solver.method)));
+  setup("ERKStepSetUserData", ERKStepSetUserData(mem.get(), &rhs_ctx));
+  setup("ERKStepSetMaxNumSteps", ERKStepSetMaxNumSteps(mem.get(), options.solver.max_steps));
   if (const auto& c = options.solver.controller) {
     // ARKODE's adaptivity methods: 0 PID, 1 PI, 2 I, with their default parameters.
-    ERKStepSetAdaptivityMethod(mem.get(), *c == "pid" ? 0 : *c == "pi" ? 1 : 2, 1, 0, nullptr);
+    setup("ERKStepSetAdaptivityMethod", ERKStepSetAdaptivityMethod(mem.get(),
+                                                                   *c == "pid"  ? 0
+                                                                   : *c == "pi" ? 1
+                                                                                : 2,
+                                                                   1, 0, nullptr));
   }
-  if (options.solver.error_bias) ERKStepSetErrorBias(mem.get(), *options.solver.error_bias);
+  if (options.solver.error_bias)
+    setup("ERKStepSetErrorBias", ERKStepSetErrorBias(mem.get(), *options.solver.error_bias));
 
-  const auto samples =
-      static_cast<long>(std::floor(options.duration / options.output_interval + 1e-9));
+  // ERKStepReInit resets the solver's counters: totals are kept across segments here.
+  long steps_before = 0, evaluations_before = 0;
+  auto counters = [&](long& steps, long& evaluations) {
+    long s = 0, f = 0;
+    ERKStepGetNumSteps(mem.get(), &s);
+    ERKStepGetNumRhsEvals(mem.get(), &f);
+    steps = steps_before + s;
+    evaluations = evaluations_before + f;
+  };
   double t = 0.0;
   auto segment_end = [&]() {
     return next_event < events.size() ? std::min(events[next_event].time, options.duration)
                                       : options.duration;
   };
-  ERKStepSetStopTime(mem.get(), segment_end());
-  bool ok = true;
-  for (long k = 1; ok && k <= samples + 1; ++k) {
-    double t_out = static_cast<double>(k) * options.output_interval;
-    if (k == samples + 1) {
-      if (options.duration - static_cast<double>(samples) * options.output_interval <=
-          1e-9 * options.duration) {
-        break;  // the grid already ends at duration
-      }
-      t_out = options.duration;
+  // Integrates from t to t_to (> t + merge); false on failure (result.failure set).
+  auto evolve = [&](double t_to) {
+    double tret = t;
+    const int flag = ERKStepEvolve(mem.get(), t_to, y.get(), &tret, ARK_NORMAL);
+    if (flag < 0) {
+      result.failure = fmt::format("ARKODE ERKStepEvolve failed with flag {} at t = {}{}", flag,
+                                   tret, messages.error.empty() ? "" : ": " + messages.error);
+      return false;
     }
-    t_out = std::min(t_out, options.duration);
+    t = t_to;
+    return true;
+  };
+  if (result.failure.empty())
+    setup("ERKStepSetStopTime", ERKStepSetStopTime(mem.get(), segment_end()));
+  bool ok = result.failure.empty();
+  for (std::size_t k = 1; ok && k < grid.size(); ++k) {
+    const double t_out = grid[k];
     // Cross every event before (or at) t_out: integrate to it, apply, restart the integrator.
-    while (ok && next_event < events.size() && events[next_event].time <= t_out + 1e-12 * t_out) {
+    while (ok && next_event < events.size() && events[next_event].time <= t_out) {
       const double te = events[next_event].time;
-      if (te > t) {
-        double tret = t;
-        const int flag = ERKStepEvolve(mem.get(), te, y.get(), &tret, ARK_NORMAL);
-        if (flag < 0) {
-          result.failure = "ARKODE ERKStepEvolve failed with flag " + std::to_string(flag) +
-                           " at t = " + num(tret);
-          ok = false;
-          break;
-        }
-        t = te;
-      }
+      if (te - t > merge) ok = evolve(te);
+      if (!ok) break;
       apply_events_until(te);
-      ERKStepReInit(mem.get(), arkode_rhs, t, y.get());
-      ERKStepSetStopTime(mem.get(), segment_end());
+      long s = 0, f = 0;
+      counters(s, f);
+      steps_before = s;
+      evaluations_before = f;
+      setup("ERKStepReInit", ERKStepReInit(mem.get(), arkode_rhs, t, y.get()));
+      setup("ERKStepSetStopTime", ERKStepSetStopTime(mem.get(), segment_end()));
+      ok = result.failure.empty();
     }
     if (!ok) break;
-    if (t_out > t) {
-      double tret = t;
-      const int flag = ERKStepEvolve(mem.get(), t_out, y.get(), &tret, ARK_NORMAL);
-      if (flag < 0) {
-        result.failure = "ARKODE ERKStepEvolve failed with flag " + std::to_string(flag) +
-                         " at t = " + num(tret);
-        break;
-      }
-      t = t_out;
+    if (t_out - t > merge) {
+      if (!evolve(t_out)) break;
+    } else {
+      t = t_out;  // an event within rounding of the sample: the sample is taken after it
     }
     const StateScan scan = scan_state(model, x, target);
     if (!scan.finite || scan.max_abs > options.divergence_limit) {
@@ -450,38 +627,10 @@ SimulationResult simulate(const ClosedLoopModel& model, std::span<const double> 
     }
     record(t, scan);
   }
-  long steps = 0, nfe = 0;
-  ERKStepGetNumSteps(mem.get(), &steps);
-  ERKStepGetNumRhsEvals(mem.get(), &nfe);
-  result.steps = steps;
-  result.rhs_evaluations = nfe;
-  result.end_time = result.times.empty() ? 0.0 : result.times.back();
-  result.completed = result.failure.empty();
-
-  // Final values are the state where the run ended (non-finite entries, possible only after a
-  // solver failure, are written as null by the reports). Measures are those of the last sample.
-  result.voltage_target = target;
-  for (auto* o : {&result.voltage, &result.reactive, &result.soc, &result.active})
-    o->final_values.resize(nu);
-  for (std::size_t i = 0; i < nu; ++i) {
-    result.voltage.final_values[i] = x[i] - model.agents[i].droop_q * x[nu + i];
-    result.reactive.final_values[i] = x[nu + i];
-    result.soc.final_values[i] = x[2 * nu + i];
-    result.active.final_values[i] = x[3 * nu + i];
-  }
-  result.voltage.final_error = track_v.last;
-  result.reactive.final_error = track_q.last;
-  result.soc.final_error = track_e.last;
-  result.active.final_error = track_p.last;
-  result.voltage.settling_time = track_v.settling_time();
-  result.reactive.settling_time = track_q.settling_time();
-  result.soc.settling_time = track_e.settling_time();
-  result.active.settling_time = track_p.settling_time();
-  if (!result.completed) {
-    for (auto* o : {&result.voltage, &result.reactive, &result.soc, &result.active})
-      o->settling_time.reset();
-  }
-  return result;
+  counters(result.steps, result.rhs_evaluations);
+  result.solver_warnings = messages.warnings;
+  result.first_solver_warning = messages.first_warning;
+  return finish(target);
 }
 
 }  // namespace perron

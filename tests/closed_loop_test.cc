@@ -278,6 +278,42 @@ TEST(ClosedLoop, ContainmentEquilibriumInsideScaledHull) {
   }
 }
 
+// A slowly mixing ring with weakly pinned leaders of different references: the voltage
+// equilibrium is checked against a dense LU of the same system (BiCGSTAB alone stalls here; its
+// answer was used unchecked).
+TEST(ClosedLoop, VoltageEquilibriumSolvesIllConditionedSystems) {
+  const int n = 400;
+  std::vector<Link> links;
+  for (int i = 0; i < n; ++i) links.push_back({i, (i + 1) % n});
+  links.push_back({0, n / 2});
+  const Graph g = Graph::from_links(testing::numbered_ids(n), links);
+  std::mt19937_64 rng(3);
+  std::uniform_real_distribution<double> u(0.5, 2.0);
+  std::vector<AgentParameters> agents(static_cast<std::size_t>(n));
+  for (auto& a : agents) {
+    a.kappa = u(rng);
+    a.droop_q = u(rng);
+    a.inv_capacity = u(rng);
+  }
+  for (const int leader : {0, n / 3, 2 * n / 3}) {
+    auto& a = agents[static_cast<std::size_t>(leader)];
+    a.pinning_gain = 1e-7;
+    a.reference = 0.9 + 0.1 * leader / n;
+  }
+  const ClosedLoopModel m = build_closed_loop(g, agents, ControlGains{});
+  const auto refs = model_references(m);
+  const std::vector<double> v = voltage_equilibrium(m, refs);
+  Eigen::MatrixXd a = -dense(m.graph, m.voltage_design.weights) / m.voltage_design.eigenvalue;
+  Eigen::VectorXd b(n);
+  for (int i = 0; i < n; ++i) {
+    const auto& ai = m.agents[static_cast<std::size_t>(i)];
+    a(i, i) += 1.0 + ai.pinning_gain;
+    b(i) = ai.pinning_gain * ai.kappa * refs[static_cast<std::size_t>(i)];
+  }
+  const Eigen::VectorXd exact = a.partialPivLu().solve(b);
+  for (int i = 0; i < n; ++i) EXPECT_NEAR(v[static_cast<std::size_t>(i)], exact(i), 1e-7) << i;
+}
+
 TEST(ClosedLoop, RejectsBadParameters) {
   std::mt19937_64 rng(1);
   Graph g = testing::random_strong_graph(4, 2, rng);

@@ -3,10 +3,12 @@
 // summary against the one computed from full traces.
 #include "perron/simulator.hpp"
 
+#include <fmt/format.h>
 #include <gtest/gtest.h>
 
 #include <cmath>
 #include <random>
+#include <tuple>
 #include <unsupported/Eigen/MatrixFunctions>
 
 #include "perron/report.hpp"
@@ -336,6 +338,144 @@ TEST(Simulator, RecordsOnlyRequestedAgents) {
   ASSERT_EQ(r.rows.front().size(), 5u);
   EXPECT_EQ(r.voltage.final_values.size(), 4u);  // objectives still cover every agent
   EXPECT_LE(r.voltage.final_error, 1e-4);
+}
+
+// The output grid is the decimal one: t_k for h = m 10^-e is the double nearest to k m 10^-e,
+// i.e. what a user's "time = 0.3" parses to, and it prints without binary noise.
+TEST(Simulator, OutputGridIsDecimal) {
+  for (const auto& [h, mantissa, exponent] :
+       std::vector<std::tuple<double, long, int>>{{0.1, 1, -1},
+                                                  {0.02, 2, -2},
+                                                  {0.001, 1, -3},
+                                                  {0.3, 3, -1},
+                                                  {0.25, 25, -2},
+                                                  {1e-5, 1, -5},
+                                                  {7.0, 7, 0}}) {
+    for (long k = 0; k <= 20000; k += 7) {
+      const std::string decimal = std::to_string(k * mantissa) + "e" + std::to_string(exponent);
+      EXPECT_EQ(output_grid_time(k, h), std::stod(decimal)) << k << " * " << h;
+    }
+  }
+  const std::vector<double> grid = output_grid(1.0, 0.1);
+  ASSERT_EQ(grid.size(), 11u);
+  EXPECT_EQ(grid[3], 0.3);
+  EXPECT_EQ(grid.back(), 1.0);
+  const std::vector<double> ragged = output_grid(1.05, 0.1);  // the horizon is added
+  EXPECT_EQ(ragged.back(), 1.05);
+  EXPECT_EQ(ragged[ragged.size() - 2], 1.0);
+}
+
+// An event within rounding of an output sample (0.3 against 3 * 0.1, 10.2 against 510 * 0.02)
+// used to abort the run ("tout too close to t0"). Every such time now runs, and the row at the
+// event time holds the state after the jump.
+TEST(Simulator, EventsWithinRoundingOfSamplesRun) {
+  Scenario s = paper();
+  s.events.clear();
+  s.duration = 12.0;
+  for (const double h : {0.1, 0.02}) {
+    s.output_interval = h;
+    const ClosedLoopModel m = scenario_model(s);
+    const std::vector<double> x0 = initial_state(s, m);
+    int runs = 0;
+    for (long k = 1; k * h < 11.9; k += (h < 0.05 ? 29 : 3)) {
+      // Both spellings of the same instant: the decimal one and the binary product.
+      for (const double time : {std::stod(std::to_string(k) + "e0") * h, static_cast<double>(k) * h,
+                                std::stod(fmt::format("{}", static_cast<double>(k) * h))}) {
+        SimulationOptions o = scenario_options(s, m);
+        o.events = {Event{time, EventKind::kLoad, 1, 0.0, 0.5, 0.0}};
+        const SimulationResult r = simulate(m, x0, o);
+        ASSERT_TRUE(r.completed) << "event at " << time << ", h = " << h << ": " << r.failure;
+        ASSERT_EQ(r.times.size(), output_grid(s.duration, h).size());
+        const auto row = static_cast<std::size_t>(std::min_element(r.times.begin(), r.times.end(),
+                                                                   [&](double a, double b) {
+                                                                     return std::abs(a - time) <
+                                                                            std::abs(b - time);
+                                                                   }) -
+                                                  r.times.begin());
+        // Q of agent 1 is column 4 + 1: it jumped by 0.5 at this row.
+        EXPECT_GT(r.rows[row][5] - r.rows[row - 1][5], 0.4) << "event at " << time;
+        ++runs;
+      }
+    }
+    EXPECT_GT(runs, 50);
+  }
+}
+
+// Steps and evaluations are totals over every segment, not the last one (a do-nothing event
+// used to turn "321 steps" into the handful after it).
+TEST(Simulator, StepCountsCoverEverySegment) {
+  Scenario s = paper();
+  s.events.clear();
+  const ClosedLoopModel m = scenario_model(s);
+  const auto plain = simulate(m, initial_state(s, m), scenario_options(s, m));
+  SimulationOptions o = scenario_options(s, m);
+  o.events = {Event{79.5, EventKind::kLoad, 0, 0.0, 0.0, 0.0}};
+  const auto split = simulate(m, initial_state(s, m), o);
+  ASSERT_TRUE(plain.completed && split.completed);
+  EXPECT_GE(split.steps, plain.steps);
+  EXPECT_LE(split.steps, plain.steps + 20);
+  EXPECT_GE(split.rhs_evaluations, plain.rhs_evaluations);
+}
+
+// SUNDIALS' own error and warning blocks never reach stderr: the failure is one line in the
+// result, with ARKODE's reason.
+TEST(Simulator, SolverMessagesAreRoutedNotPrinted) {
+  const Scenario s = paper();
+  const ClosedLoopModel m = scenario_model(s);
+  SimulationOptions o = scenario_options(s, m);
+  o.solver.max_steps = 1;
+  ::testing::internal::CaptureStderr();
+  const SimulationResult r = simulate(m, initial_state(s, m), o);
+  const std::string err = ::testing::internal::GetCapturedStderr();
+  EXPECT_FALSE(r.completed);
+  EXPECT_NE(r.failure.find("ERKStepEvolve"), std::string::npos) << r.failure;
+  EXPECT_NE(r.failure.find("mxstep"), std::string::npos) << r.failure;
+  EXPECT_EQ(r.failure.find('\n'), std::string::npos);
+  EXPECT_EQ(err, "");
+  EXPECT_GT(r.steps, 0);
+}
+
+// What can be checked before the solver starts is an input error, not a solver message.
+TEST(Simulator, RefusesWhatTheSolverCannotDo) {
+  const Scenario s = paper();
+  const ClosedLoopModel m = scenario_model(s);
+  SimulationOptions o = scenario_options(s, m);
+  o.solver.atol = 1e-320;
+  testing::expect_input_error([&] { simulate(m, initial_state(s, m), o); });
+  o = scenario_options(s, m);
+  o.solver.rtol = 1e-17;
+  testing::expect_input_error([&] { simulate(m, initial_state(s, m), o); });
+  o = scenario_options(s, m);
+  std::vector<double> x0 = initial_state(s, m);
+  x0[5] = 1e300;  // Q of agent 1
+  const InputError e = testing::expect_input_error([&] { simulate(m, x0, o); });
+  EXPECT_NE(std::string(e.what()).find("agent 'B2'"), std::string::npos) << e.what();
+  o.events = {Event{10.0, EventKind::kLoad, 0, 1e300, 0.0, 0.0}};
+  testing::expect_input_error([&] { simulate(m, initial_state(s, m), o); });
+}
+
+// An event at t = 1e-320 and ten thousand events run without a solver message.
+TEST(Simulator, TinyTimesAndManyEventsRun) {
+  Scenario s = paper();
+  s.events.clear();
+  s.duration = 20.0;
+  const ClosedLoopModel m = scenario_model(s);
+  SimulationOptions o = scenario_options(s, m);
+  o.events = {Event{1e-320, EventKind::kLoad, 2, 0.0, 0.3, 0.0}};
+  ::testing::internal::CaptureStderr();
+  auto r = simulate(m, initial_state(s, m), o);
+  EXPECT_EQ(::testing::internal::GetCapturedStderr(), "");
+  ASSERT_TRUE(r.completed) << r.failure;
+  EXPECT_NEAR(r.rows[0][4 + 2], s.agents[2].q0 + 0.3, 1e-15);  // applied at t = 0
+  std::mt19937_64 rng(7);
+  std::uniform_real_distribution<double> when(0.0, s.duration);
+  o.events.clear();
+  for (int k = 0; k < 10000; ++k)
+    o.events.push_back(Event{when(rng), EventKind::kLoad, k % 4, 1e-4, -1e-4, 0.0});
+  ::testing::internal::CaptureStderr();
+  r = simulate(m, initial_state(s, m), o);
+  EXPECT_EQ(::testing::internal::GetCapturedStderr(), "");
+  EXPECT_TRUE(r.completed) << r.failure;
 }
 
 }  // namespace

@@ -14,9 +14,11 @@
 // four neighbour sums without reading any weight array. The per-agent law (make_message,
 // agent_derivative) is the same; only the NeighbourAverages are computed differently. Models
 // whose weights are not of that form use the general weighted path (structured == false).
+#include <cassert>
 #include <cstddef>
 #include <optional>
 #include <span>
+#include <type_traits>
 #include <vector>
 
 #include "perron/control_law.hpp"
@@ -26,6 +28,42 @@
 namespace perron {
 
 inline constexpr int kStateBlocks = 4;  // Vn, Q, E, P
+
+// The state layout x = [Vn_0..Vn_{n-1}, Q_0.., E_0.., P_0..] in one place: every reader or
+// writer of a fleet state goes through this view (T = double or const double).
+template <class T>
+class StateBlocks {
+ public:
+  StateBlocks(std::span<T> x, std::size_t n) : x_(x), n_(n) {
+    assert(x.size() == kStateBlocks * n);
+  }
+  std::size_t num_agents() const { return n_; }
+  std::span<T> vn() const { return x_.subspan(0, n_); }
+  std::span<T> q() const { return x_.subspan(n_, n_); }
+  std::span<T> e() const { return x_.subspan(2 * n_, n_); }
+  std::span<T> p() const { return x_.subspan(3 * n_, n_); }
+  AgentState agent(std::size_t i) const {
+    return {x_[i], x_[n_ + i], x_[2 * n_ + i], x_[3 * n_ + i]};
+  }
+  void set_agent(std::size_t i, const AgentState& s) const requires(!std::is_const_v<T>) {
+    x_[i] = s.vn;
+    x_[n_ + i] = s.q;
+    x_[2 * n_ + i] = s.e;
+    x_[3 * n_ + i] = s.p;
+  }
+  void set_derivative(std::size_t i, const AgentDerivative& d) const requires(!std::is_const_v<T>) {
+    x_[i] = d.vn;
+    x_[n_ + i] = d.q;
+    x_[2 * n_ + i] = d.e;
+    x_[3 * n_ + i] = d.p;
+  }
+
+ private:
+  std::span<T> x_;
+  std::size_t n_;
+};
+using StateView = StateBlocks<double>;
+using ConstStateView = StateBlocks<const double>;
 
 // Per-agent scales of the three loops (voltage, reactive, power; the SoC loop uses power's).
 struct LoopScales {
@@ -86,6 +124,23 @@ void validate_gains(const ControlGains& gains);
 
 std::vector<double> pack_state(std::span<const AgentState> states);
 AgentState agent_state(std::span<const double> x, NodeIndex n, NodeIndex i);
+
+// The abstract plant of a model as a FleetPlant (plant.hpp): its own state is the SoC block,
+// the set points are (Vn, Q, P). Used by the agent-level right-hand side, which drives the plant
+// through explicit inputs and outputs as a simulator or runtime of separate agents would.
+class AbstractFleetPlant final : public FleetPlant {
+ public:
+  explicit AbstractFleetPlant(const ClosedLoopModel& model) : model_(model) {}
+  NodeIndex num_agents() const override { return model_.num_agents(); }
+  std::size_t state_size() const override { return static_cast<std::size_t>(num_agents()); }
+  void measure(std::span<const double> soc, std::span<const SetPoints> set_points,
+               std::span<Measurement> out) const override;
+  void derivative(std::span<const double> soc, std::span<const SetPoints> set_points,
+                  std::span<double> out) const override;
+
+ private:
+  const ClosedLoopModel& model_;
+};
 
 // The leaders' references Vr_i are exogenous inputs (they change at reference events), so the
 // right-hand side takes them separately from the const model: `references` has size n

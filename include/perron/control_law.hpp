@@ -2,20 +2,22 @@
 // The per-agent secondary control law, written once. The vectorised simulator, any agent-level
 // simulator and any networked runtime evaluate exactly these functions (see closed_loop.hpp).
 //
-// Agent i's physical state is (Vn_i, Q_i, E_i, P_i); its output voltage is derived through the
-// primary Q-V droop:  V_i = Vn_i - KQ_i Q_i.  The secondary loops (corrected forms of the
-// paper's eqs. Vu, Q and Eu; see docs/theory.md):
+// The controller reads a Measurement of its own device (plant.hpp) and its neighbours'
+// messages, and moves its set points (Vn_i, Q_i, P_i). The secondary loops (corrected forms of
+// the paper's eqs. Vu, Q and Eu; see docs/theory.md):
 //   uQ_i = kQ ( (1/lQ) sum_j wQ_ij Q_j  - Q_i )
 //   uV_i = kV ( (1/lV) sum_j wV_ij V_j  - V_i  + b_i (kappa_i Vr_i - V_i) )   (pinning sign fixed)
-//   dQ_i/dt = uQ_i,   dVn_i/dt = uV_i + KQ_i uQ_i      (hence dV_i/dt = uV_i)
+//   dQ_i/dt = uQ_i,   dVn_i/dt = uV_i + KQ_i uQ_i      (with the droop V = Vn - KQ Q,
+//                                                       hence dV_i/dt = uV_i)
 //   Ed_i = (E0 - E_i) / KP_i                             (common reference E0, not E_i(0))
-//   dE_i/dt = -(1/T) KP_i P_i                            (KP is an inverse capacity)
 //   dP_i/dt = kP ( (1/lP) sum_j wP_ij P_j - P_i ) + kE ( (1/lP) sum_j wP_ij Ed_j - Ed_i )
 // where lV, lQ, lP are the eigenvalues the weights were designed for (= rho(W), the paper's
-// rho for the default design; the paper omits it in eq. Eu).
+// rho for the default design; the paper omits it in eq. Eu). The battery's dE_i/dt =
+// -(1/T) KP_i P_i belongs to the plant (plant.hpp).
 #include <cstdint>
 #include <span>
 
+#include "perron/plant.hpp"
 #include "perron/types.hpp"
 
 namespace perron {
@@ -37,17 +39,6 @@ struct ControlGains {
   double k_energy = 1.0;       // kE, energy (position) gain (the paper's k2 in eq. Eu)
   double time_scale = 1.0;     // T in dE/dt = -(1/T) KP P
   double soc_reference = 1.0;  // E0, common to all agents
-};
-
-struct AgentState {
-  double vn = 1.0;  // Vn_i, no-load voltage set point
-  double q = 0.0;   // Q_i
-  double e = 0.5;   // E_i, state of charge
-  double p = 0.0;   // P_i
-};
-
-struct AgentDerivative {
-  double vn = 0.0, q = 0.0, e = 0.0, p = 0.0;
 };
 
 // Who sent a message, which one it is and when: what a receiver needs to keep the latest
@@ -73,32 +64,40 @@ struct NeighbourAverages {
   double v = 0.0, q = 0.0, p = 0.0, ed = 0.0;
 };
 
-inline double output_voltage(const AgentParameters& a, const AgentState& s) {
-  return s.vn - a.droop_q * s.q;
+inline double energy_deviation(const AgentParameters& a, const ControlGains& g, double soc) {
+  return (g.soc_reference - soc) / a.inv_capacity;
 }
 
-inline double energy_deviation(const AgentParameters& a, const ControlGains& g,
-                               const AgentState& s) {
-  return (g.soc_reference - s.e) / a.inv_capacity;
+// What the agent transmits, from its own measurement.
+inline AgentMessage make_message(const AgentParameters& a, const ControlGains& g,
+                                 const Measurement& m) {
+  return {m.v, m.q, m.p, energy_deviation(a, g, m.soc)};
 }
 
+// The secondary loops: the rates of the set points from the agent's measurement and the
+// weighted neighbour averages (the equations at the top of this file).
+inline SetPointRates secondary_rates(const AgentParameters& a, const ControlGains& g,
+                                     const Measurement& m, const NeighbourAverages& avg) {
+  const double ed = energy_deviation(a, g, m.soc);
+  const double u_q = g.k_reactive * (avg.q - m.q);
+  const double u_v = g.k_voltage * (avg.v - m.v + a.pinning_gain * (a.kappa * a.reference - m.v));
+  SetPointRates r;
+  r.q = u_q;
+  r.vn = u_v + a.droop_q * u_q;
+  r.p = g.k_power * (avg.p - m.p) + g.k_energy * (avg.ed - ed);
+  return r;
+}
+
+// The law on the abstract plant (plant.hpp), agent by agent: what the vectorised right-hand
+// sides evaluate. Composition only: measure, then the secondary loops, then the plant.
 inline AgentMessage make_message(const AgentParameters& a, const ControlGains& g,
                                  const AgentState& s) {
-  return {output_voltage(a, s), s.q, s.p, energy_deviation(a, g, s)};
+  return make_message(a, g, AbstractPlant::measure(a.droop_q, s));
 }
-
 inline AgentDerivative agent_derivative(const AgentParameters& a, const ControlGains& g,
                                         const AgentState& s, const NeighbourAverages& avg) {
-  const double v = output_voltage(a, s);
-  const double ed = energy_deviation(a, g, s);
-  const double u_q = g.k_reactive * (avg.q - s.q);
-  const double u_v = g.k_voltage * (avg.v - v + a.pinning_gain * (a.kappa * a.reference - v));
-  AgentDerivative d;
-  d.q = u_q;
-  d.vn = u_v + a.droop_q * u_q;
-  d.e = -a.inv_capacity * s.p / g.time_scale;
-  d.p = g.k_power * (avg.p - s.p) + g.k_energy * (avg.ed - ed);
-  return d;
+  const SetPointRates r = secondary_rates(a, g, AbstractPlant::measure(a.droop_q, s), avg);
+  return AbstractPlant::derivative(a.inv_capacity, g.time_scale, s, r);
 }
 
 // Agent-level accumulation of received messages: avg = sum_k (w_k / l) m_k per loop.

@@ -13,6 +13,15 @@
 
 namespace perron {
 
+// Bounds checked before the solver starts (each a clear InputError, never a solver message).
+inline constexpr double kMinRelativeTolerance = 1e-15;   // rounding floor of a double state
+inline constexpr double kMinAbsoluteTolerance = 1e-300;  // normal, so 1/atol is finite
+inline constexpr double kMaxErrorBias = 1e6;
+inline constexpr double kMaxOutputSamples = 1e8;  // duration / output_interval
+// Events within this many output intervals of a grid time (or of each other's integration
+// point) are merged with it: no integration segment is shorter than rounding.
+inline constexpr double kEventMergeTolerance = 1e-9;
+
 enum class EventKind { kLoad, kReference };
 
 struct SolverOptions {
@@ -80,22 +89,25 @@ struct SimulationResult {
   std::optional<SocExcursion> soc_out_of_range;  // first sample with E outside [0, 1]
   bool completed = false;                        // reached the end of the horizon
   bool diverged = false;
-  std::string failure;  // why not completed (solver flag, divergence)
+  std::string failure;  // why not completed (solver flag and message, divergence)
   double end_time = 0.0;
-  long steps = 0, rhs_evaluations = 0;
+  long steps = 0, rhs_evaluations = 0;  // totals over every segment between events
+  long solver_warnings = 0;             // ARKODE warnings (routed here, never printed)
+  std::string first_solver_warning;     // the first one, one line
 };
 
 // Runs the simulation from x0 (size model.state_size()). Numerical failure and divergence are
-// reported in the result, never thrown; input errors throw InputError.
+// reported in the result, never thrown; input errors throw InputError. Events are applied in
+// time order; an output row at an event time holds the state *after* the event. SUNDIALS'
+// errors and warnings never reach stderr: they are in result.failure / solver_warnings.
 SimulationResult simulate(const ClosedLoopModel& model, std::span<const double> x0,
                           const SimulationOptions& options);
 
-// The measures used for the objectives, at one state.
-struct ObjectiveMeasures {
-  double voltage_error, reactive_spread, soc_spread, active_spread;
-};
-ObjectiveMeasures measure_objectives(const ClosedLoopModel& model, std::span<const double> x,
-                                     std::span<const double> voltage_target);
+// The output grid: t_k = k h for k = 0.. while t_k <= duration, as the doubles nearest to the
+// decimal products (so h = 0.1 gives 0.3, not 0.30000000000000004, and prints so), plus
+// `duration` itself when it is not on the grid.
+std::vector<double> output_grid(double duration, double output_interval);
+double output_grid_time(long k, double output_interval);
 
 // Applies one event to the state (the primary droop picks up the load instantly:
 // P += dP, Q += dQ, Vn unchanged so V = Vn - KQ Q drops by KQ dQ) or to the model's references.

@@ -54,24 +54,91 @@ set_property(DIRECTORY APPEND PROPERTY CMAKE_CONFIGURE_DEPENDS examples/paper_ca
 if(NOT PERRON_DEV_MODULES)
   list(APPEND PERRON_SOURCES ${CMAKE_CURRENT_BINARY_DIR}/generated/paper_case.cc)
 endif()
-add_library(perron ${PERRON_SOURCES})
-add_library(perron::perron ALIAS perron)
-target_include_directories(perron PUBLIC
-  $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>
-  $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)
-target_compile_options(perron PRIVATE -Wall -Wextra -Wpedantic)
+# Library targets follow the layers, so that a consumer links only what it uses:
+#   perron::control  the per-agent law (header-only) and the message seams (src/comm/): no
+#                    dependency beyond the C++ library, for an agent process
+#   perron::core     graphs, readers, connectivity, Perron roots, weight design, generators:
+#                    Eigen only (and fmt, OpenMP) -- no SUNDIALS, toml++ or Spectra
+#   perron::sim      closed loop, stability analysis, simulator: + SUNDIALS, Spectra
+#   perron::perron   scenarios, reports, plotting bridge, pipeline benchmark: + toml++, json
+# New files in src/ belong to perron::perron unless listed below (or under src/comm/).
+set(PERRON_CORE_MODULES graph graph_io connectivity perron_root weights generators atomic_file)
+set(PERRON_SIM_MODULES closed_loop stability model_stability simulator)
+find_package(OpenMP)
+set(PERRON_CONTROL_SOURCES "")
+set(PERRON_CORE_SOURCES "")
+set(PERRON_SIM_SOURCES "")
+set(PERRON_IO_SOURCES "")
+if(PERRON_DEV_MODULES)
+  set(PERRON_IO_SOURCES ${PERRON_SOURCES})  # one library of whatever is being worked on
+else()
+  foreach(f ${PERRON_SOURCES})
+    get_filename_component(name ${f} NAME_WE)
+    get_filename_component(dir ${f} DIRECTORY)
+    if(dir MATCHES "/src/comm$")
+      list(APPEND PERRON_CONTROL_SOURCES ${f})
+    elseif(name IN_LIST PERRON_CORE_MODULES)
+      list(APPEND PERRON_CORE_SOURCES ${f})
+    elseif(name IN_LIST PERRON_SIM_MODULES)
+      list(APPEND PERRON_SIM_SOURCES ${f})
+    else()
+      list(APPEND PERRON_IO_SOURCES ${f})
+    endif()
+  endforeach()
+endif()
+# A component without sources (yet, or in a development build) is an INTERFACE library.
+function(perron_component target sources)
+  if(sources)
+    add_library(${target} ${sources})
+    target_compile_options(${target} PRIVATE -Wall -Wextra -Wpedantic)
+    set_target_properties(${target} PROPERTIES POSITION_INDEPENDENT_CODE ON)
+    if(OpenMP_CXX_FOUND)
+      target_link_libraries(${target} PRIVATE OpenMP::OpenMP_CXX)
+    endif()
+  else()
+    add_library(${target} INTERFACE)
+  endif()
+endfunction()
+perron_component(perron_control "${PERRON_CONTROL_SOURCES}")
+perron_component(perron_core "${PERRON_CORE_SOURCES}")
+perron_component(perron_sim "${PERRON_SIM_SOURCES}")
+perron_component(perron "${PERRON_IO_SOURCES}")
+# PUBLIC for libraries with sources, INTERFACE otherwise.
+function(perron_link target)
+  get_target_property(type ${target} TYPE)
+  if(type STREQUAL "INTERFACE_LIBRARY")
+    cmake_parse_arguments(L "" "" "PUBLIC;PRIVATE" ${ARGN})
+    target_link_libraries(${target} INTERFACE ${L_PUBLIC} ${L_PRIVATE})
+  else()
+    target_link_libraries(${target} ${ARGN})
+  endif()
+endfunction()
+get_target_property(control_type perron_control TYPE)
+if(control_type STREQUAL "INTERFACE_LIBRARY")
+  target_include_directories(perron_control INTERFACE
+    $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>
+    $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)
+else()
+  target_include_directories(perron_control PUBLIC
+    $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>
+    $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)
+endif()
+# perron_root.cc uses Spectra (header-only) until its Arnoldi fallback is replaced.
+perron_link(perron_core PUBLIC perron_control Eigen3::Eigen PRIVATE fmt::fmt Spectra::Spectra)
+perron_link(perron_sim PUBLIC perron_core
+  PRIVATE Spectra::Spectra SUNDIALS::arkode SUNDIALS::nvecserial fmt::fmt)
+perron_link(perron PUBLIC perron_sim
+  PRIVATE tomlplusplus::tomlplusplus nlohmann_json::nlohmann_json fmt::fmt)
 target_compile_definitions(perron PRIVATE
   PERRON_PYTHON_SOURCE_DIR="${PERRON_PYTHON_SOURCE_DIR}"
   PERRON_PYTHON_INSTALL_DIR="${PERRON_PYTHON_INSTALL_DIR}")
-target_link_libraries(perron
-  PUBLIC Eigen3::Eigen
-  PRIVATE Spectra::Spectra SUNDIALS::arkode SUNDIALS::nvecserial tomlplusplus::tomlplusplus
-          nlohmann_json::nlohmann_json fmt::fmt)
-set_target_properties(perron PROPERTIES POSITION_INDEPENDENT_CODE ON)
-find_package(OpenMP)
-if(OpenMP_CXX_FOUND)
-  target_link_libraries(perron PRIVATE OpenMP::OpenMP_CXX)
-endif()
+add_library(perron::control ALIAS perron_control)
+add_library(perron::core ALIAS perron_core)
+add_library(perron::sim ALIAS perron_sim)
+add_library(perron::perron ALIAS perron)
+set_target_properties(perron_control PROPERTIES EXPORT_NAME control)
+set_target_properties(perron_core PROPERTIES EXPORT_NAME core)
+set_target_properties(perron_sim PROPERTIES EXPORT_NAME sim)
 
 if(NOT PERRON_DEV_MODULES)
 file(GLOB PERRON_CLI_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/apps/*.cc)
@@ -82,13 +149,22 @@ target_link_libraries(perron_cli PRIVATE perron CLI11::CLI11 fmt::fmt nlohmann_j
 
 install(TARGETS perron_cli RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
 endif()
-install(TARGETS perron EXPORT perronTargets
-  ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR}
-  LIBRARY DESTINATION ${CMAKE_INSTALL_LIBDIR})
+# One export set per component, so that find_package(perron COMPONENTS core) loads (and finds
+# the dependencies of) only what it asks for (cmake/perronConfig.cmake.in).
+foreach(c control core sim perron)
+  set(t perron_${c})
+  if(c STREQUAL "perron")
+    set(t perron)
+  endif()
+  install(TARGETS ${t} EXPORT perron-${c}-targets
+    ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR}
+    LIBRARY DESTINATION ${CMAKE_INSTALL_LIBDIR})
+  install(EXPORT perron-${c}-targets NAMESPACE perron::
+    DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/perron)
+endforeach()
 install(DIRECTORY include/perron DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
 install(DIRECTORY python/ DESTINATION ${CMAKE_INSTALL_DATADIR}/perron/python
   FILES_MATCHING PATTERN "*.py")
-install(EXPORT perronTargets NAMESPACE perron:: DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/perron)
 include(CMakePackageConfigHelpers)
 configure_package_config_file(cmake/perronConfig.cmake.in
   ${CMAKE_CURRENT_BINARY_DIR}/perronConfig.cmake

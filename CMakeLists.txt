@@ -17,7 +17,7 @@ include(GNUInstallDirs)
 
 find_package(Eigen3 3.4 REQUIRED NO_MODULE)
 find_package(Spectra REQUIRED)
-find_package(SUNDIALS REQUIRED COMPONENTS arkode nvecserial)
+find_package(SUNDIALS REQUIRED COMPONENTS arkode kinsol nvecserial sunlinsolklu sunmatrixsparse)
 find_package(tomlplusplus REQUIRED)
 find_package(nlohmann_json 3 REQUIRED)
 find_package(CLI11 REQUIRED)
@@ -59,7 +59,8 @@ endif()
 #                    dependency beyond the C++ library, for an agent process
 #   perron::core     graphs, readers, connectivity, Perron roots, weight design, generators:
 #                    Eigen only (and fmt, OpenMP) -- no SUNDIALS, toml++ or Spectra
-#   perron::sim      closed loop, stability analysis, simulator: + SUNDIALS, Spectra
+#   perron::sim      closed loop, stability analysis, simulator, network plant and power flow
+#                    (src/network/): + SUNDIALS (ARKODE, KINSOL, KLU), Spectra
 #   perron::perron   scenarios, reports, plotting bridge, pipeline benchmark: + toml++, json
 # New files in src/ belong to perron::perron unless listed below (or under src/comm/).
 set(PERRON_CORE_MODULES graph graph_io connectivity perron_root weights generators atomic_file)
@@ -77,6 +78,8 @@ else()
     get_filename_component(dir ${f} DIRECTORY)
     if(dir MATCHES "/src/comm$")
       list(APPEND PERRON_CONTROL_SOURCES ${f})
+    elseif(dir MATCHES "/src/network$")  # the physical network plant and power flow
+      list(APPEND PERRON_SIM_SOURCES ${f})
     elseif(name IN_LIST PERRON_CORE_MODULES)
       list(APPEND PERRON_CORE_SOURCES ${f})
     elseif(name IN_LIST PERRON_SIM_MODULES)
@@ -126,7 +129,8 @@ endif()
 # perron_root.cc uses Spectra (header-only) until its Arnoldi fallback is replaced.
 perron_link(perron_core PUBLIC perron_control Eigen3::Eigen PRIVATE fmt::fmt Spectra::Spectra)
 perron_link(perron_sim PUBLIC perron_core
-  PRIVATE Spectra::Spectra SUNDIALS::arkode SUNDIALS::nvecserial fmt::fmt)
+  PRIVATE Spectra::Spectra SUNDIALS::arkode SUNDIALS::kinsol SUNDIALS::nvecserial
+          SUNDIALS::sunlinsolklu SUNDIALS::sunmatrixsparse fmt::fmt)
 perron_link(perron PUBLIC perron_sim
   PRIVATE tomlplusplus::tomlplusplus nlohmann_json::nlohmann_json fmt::fmt)
 target_compile_definitions(perron PRIVATE

@@ -140,6 +140,10 @@ int run_simulate(const SimulateArgs& args) {
         "the linear model has no SoC limits\n",
         model.graph.id(x.agent), x.time, x.value);
   }
+  if (result.solver_warnings > 0 && !args.quiet) {
+    std::cerr << fmt::format("perron: warning: ARKODE issued {} warning(s); the first: {}\n",
+                             result.solver_warnings, result.first_solver_warning);
+  }
   if (!result.completed) {
     std::cerr << "perron: error: " << scenario.file << ": simulation stopped: " << result.failure
               << "\n";

@@ -137,6 +137,7 @@ std::string summary_json(const Scenario& scenario, const ClosedLoopModel& model,
               {"end_time", result.end_time},
               {"steps", result.steps},
               {"rhs_evaluations", result.rhs_evaluations},
+              {"solver_warnings", result.solver_warnings},
               {"solver", scenario.solver.method},
               {"rtol", scenario.solver.rtol},
               {"atol", scenario.solver.atol}};

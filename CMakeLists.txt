@@ -62,7 +62,8 @@ endif()
 #   perron::sim      closed loop, stability analysis, simulator, network plant and power flow
 #                    (src/network/): + SUNDIALS (ARKODE, KINSOL, KLU), Spectra
 #   perron::perron   scenarios, reports, plotting bridge, pipeline benchmark: + toml++, json
-# New files in src/ belong to perron::perron unless listed below (or under src/comm/).
+# New files in src/ belong to perron::perron unless listed below (or under src/comm/,
+# src/runtime/: perron::control; src/network/: perron::sim).
 set(PERRON_CORE_MODULES graph graph_io connectivity perron_root weights generators atomic_file)
 set(PERRON_SIM_MODULES closed_loop stability model_stability simulator)
 find_package(OpenMP)
@@ -76,7 +77,7 @@ else()
   foreach(f ${PERRON_SOURCES})
     get_filename_component(name ${f} NAME_WE)
     get_filename_component(dir ${f} DIRECTORY)
-    if(dir MATCHES "/src/comm$")
+    if(dir MATCHES "/src/(comm|runtime)$")
       list(APPEND PERRON_CONTROL_SOURCES ${f})
     elseif(dir MATCHES "/src/network$")  # the physical network plant and power flow
       list(APPEND PERRON_SIM_SOURCES ${f})

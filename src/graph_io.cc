@@ -8,6 +8,7 @@
 #include <cstring>
 #include <functional>
 #include <limits>
+#include <new>
 #include <optional>
 #include <stdexcept>
 #include <string>
@@ -88,14 +89,44 @@ std::size_t split_csv(std::string_view line, std::string_view* fields, std::size
   }
 }
 
+// Text from the input quoted for a one-line message: control bytes escaped (printable()), so
+// that a NUL, CR or escape sequence in a file cannot break the line or reach a terminal raw,
+// and cut after kQuoted bytes, so that a multi-gigabyte line without '\n' is not echoed whole.
 std::string in_quotes(std::string_view s) {
+  constexpr std::size_t kQuoted = 120;
+  const bool cut = s.size() > kQuoted;
   // Built by append: `"'" + std::string(s)` trips a GCC 12 -Wrestrict false positive.
   std::string out;
-  out.reserve(s.size() + 2);
   out += '\'';
-  out += s;
+  out += printable(s.substr(0, kQuoted));
+  if (cut) out += "...";
   out += '\'';
   return out;
+}
+
+bool is_control(char c) {
+  const auto u = static_cast<unsigned char>(c);
+  return u < 0x20 || u == 0x7f;
+}
+
+// Position of the first control byte of `id` (NUL, CR, ESC, tab, ...), npos when there is none.
+// Such ids cannot be written back to a CSV row, a column header or a figure legend unchanged.
+std::size_t find_control(std::string_view id) {
+  for (std::size_t i = 0; i < id.size(); ++i) {
+    if (is_control(id[i])) return i;
+  }
+  return std::string_view::npos;
+}
+
+std::string control_message(std::string_view what, std::string_view id, std::size_t at) {
+  return std::string(what) + " " + in_quotes(id) + " contains the control character " +
+         printable(id.substr(at, 1)) + " (ids must be printable text)";
+}
+
+// std::bad_alloc and std::length_error never leave a reader: a file whose contents do not fit
+// in memory is reported like any other input that cannot be used.
+[[noreturn]] void throw_out_of_memory(const std::string& file_name, int line) {
+  throw InputError("not enough memory to hold the graph read so far", file_name, line);
 }
 
 // Reads the first non-blank line and requires it to be `first,second`.
@@ -206,12 +237,13 @@ void append_double(std::string& out, double v) {
 
 // Ids that the CSV reader would not give back unchanged cannot be written.
 void check_writable_id(const std::string& id, const std::filesystem::path& path) {
-  const bool bad = id.empty() || id.find_first_of(",\n\r") != std::string::npos ||
-                   is_space(id.front()) || is_space(id.back());
+  const bool bad = id.empty() || id.find(',') != std::string::npos ||
+                   find_control(id) != std::string::npos || is_space(id.front()) ||
+                   is_space(id.back());
   if (bad) {
     throw InputError("agent id " + in_quotes(id) +
-                         " cannot be written to CSV (empty, contains a comma or line break, or "
-                         "has leading/trailing whitespace)",
+                         " cannot be written to CSV (empty, contains a comma or a control "
+                         "character, or has leading/trailing whitespace)",
                      path.string());
   }
 }
@@ -262,8 +294,7 @@ NumberStatus parse_double(std::string_view token, double& value) {
   return res.ec == std::errc() ? NumberStatus::kOk : NumberStatus::kBad;
 }
 
-Graph parse_matrix_market(std::string_view text, const std::string& file_name) {
-  LineReader reader(text);
+Graph parse_matrix_market(LineReader& reader, const std::string& file_name) {
   std::string_view line;
   // The banner must be the very first line (the format says so; no blank lines before it).
   if (!reader.next(line))
@@ -323,14 +354,27 @@ Graph parse_matrix_market(std::string_view text, const std::string& file_name) {
     throw InputError("too many agents (" + std::to_string(rows) + ")", file_name,
                      reader.line_number());
   }
+  // The size line is untrusted: check it against what the file can hold before allocating for
+  // it, so that a 4-line file cannot ask for 10^8 agents. Each entry needs its own line, and an
+  // entry touches two agents, so more than 2 * entries agents would leave some without a link.
+  const std::size_t lines_left = reader.remaining_newlines();
+  if (static_cast<unsigned long long>(nnz) > lines_left) {
+    throw InputError("the size line announces " + std::to_string(nnz) + " entries, but only " +
+                         std::to_string(lines_left) + " lines follow",
+                     file_name, reader.line_number());
+  }
+  if (rows > 2 * nnz) {
+    throw InputError("the size line declares " + std::to_string(rows) + " agents, but its " +
+                         std::to_string(nnz) + " entries can link at most " +
+                         std::to_string(2 * nnz) + " of them",
+                     file_name, reader.line_number());
+  }
   const auto n = static_cast<NodeIndex>(rows);
 
   const std::size_t tokens_per_entry = pattern ? 2 : 3;
   std::vector<Link> links;
   LinkOrigin origin{file_name, {}};
-  // The header's entry count is untrusted; cap the reservation by what the text can hold.
-  const auto reserve =
-      std::min<std::size_t>(static_cast<std::size_t>(nnz), reader.remaining_newlines());
+  const auto reserve = static_cast<std::size_t>(nnz);  // <= lines left, checked above
   links.reserve(general ? reserve : 2 * reserve);
   origin.lines.reserve(links.capacity());
   long long entries = 0;
@@ -358,10 +402,17 @@ Graph parse_matrix_market(std::string_view text, const std::string& file_name) {
                          file_name, line_no);
       }
     }
-    // The value is ignored (the pattern is the graph), but a non-number means a corrupt file.
-    double ignored = 0.0;
-    if (!pattern && parse_double(tok[2], ignored) == NumberStatus::kBad) {
-      throw InputError("bad value " + in_quotes(tok[2]), file_name, line_no);
+    // The value is ignored (the pattern is the graph), but a non-number, NaN or infinity means
+    // a corrupt file or a matrix that is not a graph's.
+    double value = 0.0;
+    if (!pattern) {
+      const NumberStatus status = parse_double(tok[2], value);
+      if (status == NumberStatus::kBad)
+        throw InputError("bad value " + in_quotes(tok[2]), file_name, line_no);
+      if (status == NumberStatus::kOutOfRange || !std::isfinite(value)) {
+        throw InputError("value " + in_quotes(tok[2]) + " is not a finite double", file_name,
+                         line_no);
+      }
     }
     // Agents do not receive their own state over a link; a stored diagonal (common in
     // SuiteSparse matrices) carries no graph information.
@@ -386,10 +437,7 @@ Graph parse_matrix_market(std::string_view text, const std::string& file_name) {
   return Graph::from_links(std::move(ids), links, origin);
 }
 
-}  // namespace
-
-Graph parse_edge_csv(std::string_view text, const std::string& file_name) {
-  LineReader reader(text);
+Graph parse_edge_csv(LineReader& reader, const std::string& file_name) {
   expect_header(reader, "source", "target", file_name, "one link per line");
 
   IdTable table;
@@ -412,8 +460,15 @@ Graph parse_edge_csv(std::string_view text, const std::string& file_name) {
   std::size_t head = 0, pending = 0;
   auto intern_oldest = [&] {
     const Pending& p = ring[head];
-    const NodeIndex s = table.intern(p.source, p.source_hash);
-    const NodeIndex t = table.intern(p.target, p.target_hash);
+    NodeIndex s = 0, t = 0;
+    try {
+      s = table.intern(p.source, p.source_hash);
+      t = table.intern(p.target, p.target_hash);
+    } catch (const std::length_error&) {
+      throw InputError("too many agents (the limit is " +
+                           std::to_string(std::numeric_limits<NodeIndex>::max()) + ")",
+                       file_name, p.line);
+    }
     links.push_back({s, t});
     origin.lines.push_back(p.line);
     head = (head + 1) % kAhead;
@@ -439,6 +494,10 @@ Graph parse_edge_csv(std::string_view text, const std::string& file_name) {
     if (fields[0].empty() || fields[1].empty()) {
       fail(std::string("empty ") + (fields[0].empty() ? "source" : "target") + " id", line_no);
     }
+    for (int k = 0; k < 2; ++k) {
+      if (const std::size_t at = find_control(fields[k]); at != std::string_view::npos)
+        fail(control_message(k == 0 ? "source id" : "target id", fields[k], at), line_no);
+    }
     const std::uint64_t hs = IdTable::hash(fields[0]);
     const std::uint64_t ht = IdTable::hash(fields[1]);
     table.prefetch(hs);
@@ -452,13 +511,8 @@ Graph parse_edge_csv(std::string_view text, const std::string& file_name) {
   return Graph::from_links(table.ids(), links, origin);
 }
 
-Graph read_edge_csv(const std::filesystem::path& path) {
-  return parse_edge_csv(read_file(path), path.string());
-}
-
-std::vector<double> parse_node_values(std::string_view text, const std::string& file_name,
+std::vector<double> parse_node_values(LineReader& reader, const std::string& file_name,
                                       const Graph& graph) {
-  LineReader reader(text);
   expect_header(reader, "node", "value", file_name, "one value per agent");
 
   const auto n = static_cast<std::size_t>(graph.num_nodes());
@@ -477,6 +531,8 @@ std::vector<double> parse_node_values(std::string_view text, const std::string& 
     const std::string_view id = fields[0];
     const std::string_view number = fields[1];
     if (id.empty()) throw InputError("empty node id", file_name, line_no);
+    if (const std::size_t at = find_control(id); at != std::string_view::npos)
+      throw InputError(control_message("node id", id, at), file_name, line_no);
     const std::optional<NodeIndex> node = graph.find(id);
     if (!node) throw InputError("unknown agent " + in_quotes(id), file_name, line_no);
     const auto i = static_cast<std::size_t>(*node);
@@ -523,12 +579,43 @@ std::vector<double> parse_node_values(std::string_view text, const std::string& 
   return values;
 }
 
+// Runs a reader body on `text`, turning memory exhaustion into an InputError at the line reached.
+template <typename Body>
+auto guarded(std::string_view text, const std::string& file_name, Body&& body) {
+  LineReader reader(text);
+  try {
+    return body(reader);
+  } catch (const std::bad_alloc&) {
+    throw_out_of_memory(file_name, reader.line_number());
+  } catch (const std::length_error&) {
+    throw_out_of_memory(file_name, reader.line_number());
+  }
+}
+
+}  // namespace
+
+Graph parse_edge_csv(std::string_view text, const std::string& file_name) {
+  return guarded(text, file_name, [&](LineReader& r) { return parse_edge_csv(r, file_name); });
+}
+
+Graph read_edge_csv(const std::filesystem::path& path) {
+  return parse_edge_csv(read_file(path), path.string());
+}
+
+std::vector<double> parse_node_values(std::string_view text, const std::string& file_name,
+                                      const Graph& graph) {
+  return guarded(text, file_name,
+                 [&](LineReader& r) { return parse_node_values(r, file_name, graph); });
+}
+
 std::vector<double> read_node_values(const std::filesystem::path& path, const Graph& graph) {
   return parse_node_values(read_file(path), path.string(), graph);
 }
 
 Graph read_matrix_market(const std::filesystem::path& path) {
-  return parse_matrix_market(read_file(path), path.string());
+  const std::string file_name = path.string();
+  return guarded(read_file(path), file_name,
+                 [&](LineReader& r) { return parse_matrix_market(r, file_name); });
 }
 
 Graph read_graph(const std::filesystem::path& path) {

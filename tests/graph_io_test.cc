@@ -3,9 +3,12 @@
 #include "perron/graph_io.hpp"
 
 #include <gtest/gtest.h>
+#include <sys/resource.h>
+#include <sys/wait.h>
 #include <unistd.h>
 
 #include <algorithm>
+#include <chrono>
 #include <cmath>
 #include <filesystem>
 #include <limits>
@@ -236,7 +239,9 @@ TEST_F(GraphIo, EdgeCsvRoundTripLarge) {
 
 TEST_F(GraphIo, WriterRejectsIdsItCannotRepresent) {
   const fs::path p = dir_ / "w.csv";
-  for (const std::string bad : {"a,b", "a\nb", " a", "a "}) {
+  for (const std::string bad : {std::string("a,b"), std::string("a\nb"), std::string(" a"),
+                                std::string("a "), std::string("a\rb"), std::string("a\x1b[31m"),
+                                std::string("a\tb"), std::string("a\0b", 3)}) {
     const Graph g = Graph::from_links({bad, "x"}, std::vector<Link>{{0, 1}, {1, 0}});
     EXPECT_THROW(write_edge_csv(p, g), InputError) << bad;
     EXPECT_FALSE(fs::exists(p));
@@ -427,9 +432,9 @@ TEST_F(GraphIo, MatrixMarketErrors) {
            {banner + "3 3 2\n0 2\n2 1\n", 3, "out of range"},
            {banner + "3 3 2\n1 2\n2 -1\n", 4, "out of range"},
            {banner + "3 3 2\n1 2\n1 2\n", 4, "duplicate link 1 -> 2"},
-           {banner + "% c\n3 3 1\n1 2 3\n", 4, "expected 2 fields"},
+           {banner + "% c\n2 2 1\n1 2 3\n", 4, "expected 2 fields"},
            {banner + "3 3 3\n1 2\n2 1\n", 0, "announces 3 entries, found 2"},
-           {banner + "3 3 1\n1 2\n2 1\n", 4, "more entries"},
+           {banner + "2 2 1\n1 2\n2 1\n", 4, "more entries"},
            {banner + "3 4 1\n1 2\n", 2, "square"},
            {banner + "3 3\n1 2\n", 2, "size line"},
            {banner, 0, "size line"},
@@ -459,6 +464,168 @@ TEST_F(GraphIo, ReadGraphDispatchesOnExtension) {
   EXPECT_EQ(read_graph(write("g.csv", csv)).num_links(), 2);
   EXPECT_EQ(read_graph(write("g.txt", csv)).num_links(), 2);
   EXPECT_THROW(read_graph(write("g.mtx", csv)), InputError);
+}
+
+// ---------------------------------------------------------------------------- hostile inputs
+
+// A message quotes input text only through printable(): no control byte reaches stderr raw.
+bool has_raw_control(const std::string& text) {
+  return std::any_of(text.begin(), text.end(), [](char c) {
+    const auto u = static_cast<unsigned char>(c);
+    return u < 0x20 || u == 0x7f;
+  });
+}
+
+TEST_F(GraphIo, ControlCharactersInEdgeListIdsAreRefusedWithTheirLine) {
+  // A newline cannot be inside a field (it ends the line), but CR, NUL, ESC and tab can; each
+  // would break timeseries.csv's header or a figure legend later.
+  for (const std::string id : {std::string("a\rb"), std::string("a\0b", 3), std::string("\x1b[2Jx"),
+                               std::string("a\tb"), std::string("a\x7f")}) {
+    for (const bool as_source : {true, false}) {
+      const std::string row = as_source ? id + ",z" : "z," + id;
+      const fs::path p = write("e.csv", "source,target\nx,y\ny,x\n" + row + "\n");
+      const InputError e = expect_input_error([&] { read_edge_csv(p); });
+      EXPECT_EQ(e.file(), p.string());
+      EXPECT_EQ(e.line(), 4) << printable(id);
+      EXPECT_TRUE(contains(e.what(), "control character")) << e.what();
+      EXPECT_TRUE(contains(e.what(), as_source ? "source id" : "target id")) << e.what();
+      EXPECT_FALSE(has_raw_control(e.what())) << printable(e.what());
+    }
+  }
+  // The earliest problem is still the one reported: a duplicate link on line 3 comes first.
+  const fs::path p = write("d.csv", "source,target\nx,y\nx,y\na\rb,x\n");
+  EXPECT_EQ(expect_input_error([&] { read_edge_csv(p); }).line(), 3);
+}
+
+TEST_F(GraphIo, ControlCharactersInNodeValueIdsAreRefused) {
+  const Graph g = abc();
+  const fs::path p = write("v.csv", std::string("node,value\na,1\nb,1\nc\0,1\n",
+                                                sizeof "node,value\na,1\nb,1\nc\0,1\n" - 1));
+  const InputError e = expect_input_error([&] { read_node_values(p, g); });
+  EXPECT_EQ(e.line(), 4);
+  EXPECT_TRUE(contains(e.what(), "'c\\x00'")) << printable(e.what());
+  EXPECT_FALSE(has_raw_control(e.what()));
+}
+
+TEST_F(GraphIo, MessagesNeverEchoRawControlBytes) {
+  // Headers, unknown ids and bad numbers are quoted in messages; escape sequences and NULs in
+  // them are written as \xNN.
+  const Graph g = abc();
+  const std::string esc = "\x1b]0;owned\x07";
+  const fs::path header = write("h.csv", "sou" + esc + "rce,target\na,b\n");
+  const fs::path number = write("n.csv", "node,value\na,1" + esc + "\n");
+  const fs::path mtx = write("m.mtx",
+                             "%%MatrixMarket matrix coordinate real general\n"
+                             "2 2 1\n1 2 4" +
+                                 esc + "\n");
+  for (const std::string& what :
+       {std::string(expect_input_error([&] { read_edge_csv(header); }).what()),
+        std::string(expect_input_error([&] { read_node_values(number, g); }).what()),
+        std::string(expect_input_error([&] { read_graph(mtx); }).what())}) {
+    EXPECT_FALSE(has_raw_control(what)) << printable(what);
+    EXPECT_TRUE(contains(what, "\\x1b]0;owned\\x07")) << printable(what);
+  }
+}
+
+TEST_F(GraphIo, LongLinesAreQuotedCut) {
+  const fs::path p = write("h.csv", std::string(1 << 20, 'x') + "\n");
+  const InputError e = expect_input_error([&] { read_edge_csv(p); });
+  EXPECT_LT(std::string(e.what()).size(), 400u);
+  EXPECT_TRUE(contains(e.what(), "...'"));
+}
+
+TEST_F(GraphIo, MatrixMarketSizeLineIsCheckedBeforeAllocating) {
+  // Before: a 4-line file declaring 10^8 agents allocated 6 GB for 55 s and ended in a bare
+  // std::bad_alloc. The declared size must be consistent with what the file holds.
+  const std::string banner = "%%MatrixMarket matrix coordinate pattern general\n";
+  const auto start = std::chrono::steady_clock::now();
+  const fs::path rows = write("rows.mtx", banner + "100000000 100000000 2\n1 2\n2 1\n");
+  InputError e = expect_input_error([&] { read_graph(rows); });
+  EXPECT_EQ(e.file(), rows.string());
+  EXPECT_EQ(e.line(), 2);
+  EXPECT_TRUE(contains(e.what(), "100000000 agents")) << e.what();
+  const fs::path entries = write("nnz.mtx", banner + "2 2 1000000000000\n1 2\n2 1\n");
+  e = expect_input_error([&] { read_graph(entries); });
+  EXPECT_EQ(e.line(), 2);
+  EXPECT_TRUE(contains(e.what(), "1000000000000 entries")) << e.what();
+  const fs::path symmetric = write("sym.mtx",
+                                   "%%MatrixMarket matrix coordinate pattern symmetric\n"
+                                   "2000000000 2000000000 1\n2 1\n");
+  EXPECT_EQ(expect_input_error([&] { read_graph(symmetric); }).line(), 2);
+  // Refused from the size line alone: no time to speak of.
+  EXPECT_LT(std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count(), 1.0);
+  // At the bound (n = 2 * entries: every agent can have a link) the file is read.
+  EXPECT_EQ(read_graph(write("ok.mtx", banner + "4 4 2\n1 2\n3 4\n")).num_nodes(), 4);
+}
+
+TEST_F(GraphIo, MatrixMarketRefusesNonFiniteValues) {
+  for (const std::string value : {"nan", "NaN", "-nan", "inf", "-Infinity", "1e400", "+inf"}) {
+    const fs::path p = write("v.mtx",
+                             "%%MatrixMarket matrix coordinate real general\n"
+                             "2 2 2\n1 2 1\n2 1 " +
+                                 value + "\n");
+    const InputError e = expect_input_error([&] { read_graph(p); });
+    EXPECT_EQ(e.line(), 4) << value;
+    EXPECT_TRUE(contains(e.what(), "'" + value + "'")) << e.what();
+  }
+}
+
+TEST_F(GraphIo, DevZeroIsRefusedAsAnInput) {
+  // Before: read until memory ran out.
+  for (const char* path : {"/dev/zero", "/dev/zero.mtx"}) {
+    if (!fs::exists(path)) continue;  // /dev/zero.mtx does not exist: only the first runs
+    const InputError e = expect_input_error([&] { read_graph(path); });
+    EXPECT_EQ(e.file(), path);
+  }
+  EXPECT_THROW(read_matrix_market("/dev/zero"), InputError);
+  EXPECT_THROW(read_node_values("/dev/zero", abc()), InputError);
+}
+
+#if defined(__SANITIZE_ADDRESS__)
+#define PERRON_ASAN 1
+#elif defined(__has_feature)
+#if __has_feature(address_sanitizer)
+#define PERRON_ASAN 1
+#endif
+#endif
+
+TEST_F(GraphIo, OutOfMemoryIsAnInputErrorNamingTheFile) {
+#ifdef PERRON_ASAN
+  GTEST_SKIP() << "RLIMIT_AS cannot be used with AddressSanitizer's shadow memory";
+#else
+  // A child process with an address-space limit just above what it uses parses a 2.5-million-
+  // link edge list: the reservations cannot be met and std::bad_alloc must come out as an
+  // InputError naming the file.
+  std::string text = "source,target\n";
+  for (int i = 0; i < 2500000; ++i) text += std::to_string(i) + "," + std::to_string(i + 1) + "\n";
+  const pid_t child = ::fork();
+  ASSERT_GE(child, 0);
+  if (child == 0) {
+    long pages = 0;
+    if (FILE* f = std::fopen("/proc/self/statm", "r")) {
+      if (std::fscanf(f, "%ld", &pages) != 1) pages = 0;
+      std::fclose(f);
+    }
+    if (pages <= 0) ::_exit(4);
+    const rlim_t now = static_cast<rlim_t>(pages) * static_cast<rlim_t>(::sysconf(_SC_PAGESIZE));
+    const struct rlimit limit = {now + (8u << 20), now + (8u << 20)};
+    if (::setrlimit(RLIMIT_AS, &limit) != 0) ::_exit(4);
+    try {
+      parse_edge_csv(text, "huge.csv");
+    } catch (const InputError& e) {
+      const bool ok = e.file() == "huge.csv" &&
+                      std::string(e.what()).find("not enough memory") != std::string::npos;
+      ::_exit(ok ? 0 : 1);
+    } catch (...) {
+      ::_exit(2);  // bad_alloc escaped
+    }
+    ::_exit(3);  // memory sufficed: the limit did not bite
+  }
+  int status = 0;
+  ASSERT_EQ(::waitpid(child, &status, 0), child);
+  ASSERT_TRUE(WIFEXITED(status)) << status;
+  EXPECT_EQ(WEXITSTATUS(status), 0) << "1: wrong error, 2: exception escaped, 3: limit not hit";
+#endif
 }
 
 }  // namespace

@@ -28,10 +28,13 @@ if(PERRON_SANITIZE)
   add_link_options(-fsanitize=address,undefined)
 endif()
 
-# Where the CLI finds the plotting module: the source tree when run from the build tree, the
-# installed copy otherwise (see src/plotting.cc).
-set(PERRON_PYTHON_SOURCE_DIR "${CMAKE_CURRENT_SOURCE_DIR}/python")
-set(PERRON_PYTHON_INSTALL_DIR "${CMAKE_INSTALL_FULL_DATADIR}/perron/python")
+# Where the CLI finds the plotting module: relative to its own executable, never at an absolute
+# path baked in (see plot_script_beside in include/perron/plotting.hpp). Installed, that is
+# BINDIR/<this relative path>/perron_plot.py; in the build tree, the copy made next to the CLI
+# (perron_python_module below).
+set(PERRON_PYTHON_INSTALL_DIR "${CMAKE_INSTALL_DATADIR}/perron/python")
+file(RELATIVE_PATH PERRON_PYTHON_RELATIVE_DIR "${CMAKE_INSTALL_FULL_BINDIR}"
+     "${CMAKE_INSTALL_FULL_DATADIR}/perron/python")
 
 # PERRON_DEV_MODULES (developers only): a list of module names; when set, only src/NAME.cc and
 # tests/NAME_test.cc of those modules are built (and no CLI), so that one module can be worked
@@ -61,8 +64,7 @@ target_include_directories(perron PUBLIC
   $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)
 target_compile_options(perron PRIVATE -Wall -Wextra -Wpedantic)
 target_compile_definitions(perron PRIVATE
-  PERRON_PYTHON_SOURCE_DIR="${PERRON_PYTHON_SOURCE_DIR}"
-  PERRON_PYTHON_INSTALL_DIR="${PERRON_PYTHON_INSTALL_DIR}")
+  PERRON_PYTHON_RELATIVE_DIR="${PERRON_PYTHON_RELATIVE_DIR}")
 target_link_libraries(perron
   PUBLIC Eigen3::Eigen
   PRIVATE Spectra::Spectra SUNDIALS::arkode SUNDIALS::nvecserial tomlplusplus::tomlplusplus
@@ -81,12 +83,22 @@ target_compile_options(perron_cli PRIVATE -Wall -Wextra -Wpedantic)
 target_link_libraries(perron_cli PRIVATE perron CLI11::CLI11 fmt::fmt nlohmann_json::nlohmann_json)
 
 install(TARGETS perron_cli RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
+# The build tree's CLI (in this directory) finds the plotting module in ./python, copied at build
+# time whenever python/perron_plot.py changes.
+add_custom_command(
+  OUTPUT ${CMAKE_CURRENT_BINARY_DIR}/python/perron_plot.py
+  COMMAND ${CMAKE_COMMAND} -E copy ${CMAKE_CURRENT_SOURCE_DIR}/python/perron_plot.py
+          ${CMAKE_CURRENT_BINARY_DIR}/python/perron_plot.py
+  DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/python/perron_plot.py
+  COMMENT "Copying the plotting module into the build tree")
+add_custom_target(perron_python_module ALL DEPENDS ${CMAKE_CURRENT_BINARY_DIR}/python/perron_plot.py)
+add_dependencies(perron_cli perron_python_module)
 endif()
 install(TARGETS perron EXPORT perronTargets
   ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR}
   LIBRARY DESTINATION ${CMAKE_INSTALL_LIBDIR})
 install(DIRECTORY include/perron DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
-install(DIRECTORY python/ DESTINATION ${CMAKE_INSTALL_DATADIR}/perron/python
+install(DIRECTORY python/ DESTINATION ${PERRON_PYTHON_INSTALL_DIR}
   FILES_MATCHING PATTERN "*.py")
 install(EXPORT perronTargets NAMESPACE perron:: DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/perron)
 include(CMakePackageConfigHelpers)

@@ -5,6 +5,7 @@
 
 #include <algorithm>
 #include <chrono>
+#include <cstdlib>
 #include <filesystem>
 #include <iostream>
 #include <optional>
@@ -126,12 +127,20 @@ int run_simulate(const SimulateArgs& args) {
   const SimulationResult result = simulate(model, initial_state(scenario, model), options);
   progress.finish();
 
+  // Outputs that cannot be written are a failure of the environment (RunFailure, exit 1). The
+  // pair is written as a set: a summary.json that cannot be replaced leaves the previous
+  // timeseries.csv too, never a new timeseries beside an old summary.
   const fs::path out(args.out);
   std::error_code ec;
   fs::create_directories(out, ec);
-  if (ec) throw InputError("cannot create output directory: " + ec.message(), out.string());
-  write_file_atomic(out / "timeseries.csv", timeseries_csv(model, result));
-  write_file_atomic(out / "summary.json", summary_json(scenario, model, result, stability));
+  if (ec) throw RunFailure("cannot create output directory: " + ec.message(), out.string());
+  {
+    const std::string timeseries = timeseries_csv(model, result);
+    const std::string summary = summary_json(scenario, model, result, stability);
+    const OutputFile pair[] = {{out / "timeseries.csv", timeseries},
+                               {out / "summary.json", summary}};
+    write_files_atomic(pair);
+  }
 
   if (result.soc_out_of_range && !args.quiet) {
     const auto& x = *result.soc_out_of_range;
@@ -146,7 +155,25 @@ int run_simulate(const SimulateArgs& args) {
     return kExitRuntime;
   }
   if (!args.no_plots) {
-    const PlotOutcome plot = plot_results(out);
+    // The CLI, not the library, decides which interpreter and module draw the figures: the
+    // module installed with this executable (or copied beside it in the build tree), and
+    // $PERRON_PYTHON or Debian's /usr/bin/python3 (which has python3-matplotlib).
+    PlotOptions plot_options;
+    plot_options.quiet = args.quiet;
+    if (const char* python = std::getenv("PERRON_PYTHON"); python && *python)
+      plot_options.python = python;
+    const fs::path exe = fs::read_symlink("/proc/self/exe", ec);
+    const std::optional<fs::path> script = plot_script_beside(exe);
+    if (!script) {
+      std::cerr << "perron: error: plotting module perron_plot.py not found beside "
+                << printable(exe.string()) << " (use --no-plots)\n";
+      return kExitRuntime;
+    }
+    plot_options.script = *script;
+    const PlotOutcome plot = plot_results(out, plot_options);
+    if (!args.quiet) {
+      for (const std::string& w : plot.warnings) std::cerr << "perron: warning: " << w << "\n";
+    }
     if (!plot.ok) {
       std::cerr << "perron: error: " << plot.message << "\n";
       return kExitRuntime;

@@ -25,6 +25,9 @@ summary.json     object with required ``scenario`` (string), ``agents`` (list of
                  ``{"time": t, "kind": "load"|"reference", "agent": id|null}``);
                  all other fields are optional and ignored here.
 
+``--quiet`` suppresses warnings (matplotlib's, e.g. a glyph missing from the
+font); without it each warning is one line ``perron: warning: ...``.
+
 Errors print one line ``perron: error: ...`` on stderr and exit with status 2;
 no figure is written unless both inputs are valid.  The output is byte-for-byte
 reproducible for the same input and the same matplotlib installation.
@@ -84,7 +87,26 @@ def parse_args(argv):
     p.add_argument("--timeseries", required=True, help="timeseries.csv")
     p.add_argument("--summary", required=True, help="summary.json")
     p.add_argument("--out-dir", required=True, help="output directory")
+    p.add_argument("--quiet", action="store_true",
+                   help="no warnings (matplotlib's included) on stderr")
     return p.parse_args(argv)
+
+
+def _one_line_warning(message, category, filename, lineno, line=None):
+    """Warnings as one line ``perron: warning: Category: message`` (no source line)."""
+    text = " ".join(str(message).split())
+    return f"{PROG}: warning: {category.__name__}: {text}\n"
+
+
+def configure_warnings(quiet):
+    """One line per warning; none at all with --quiet (warnings module and logging)."""
+    import logging
+    import warnings
+    if quiet:
+        warnings.simplefilter("ignore")
+        logging.disable(logging.WARNING)
+    else:
+        warnings.formatwarning = _one_line_warning
 
 
 # ----------------------------------------------------------------------------
@@ -344,6 +366,7 @@ def save_atomic(fig, out_dir, name, fmt, mode):
 
 def main(argv=None):
     args = parse_args(sys.argv[1:] if argv is None else argv)
+    configure_warnings(args.quiet)
     try:
         import matplotlib
         matplotlib.use("Agg")

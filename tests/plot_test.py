@@ -65,9 +65,10 @@ def write_run(directory, ids, groups=("V", "Q", "Vn", "E", "P"), rows=81):
     return ts, sj
 
 
-def run_plot(ts, sj, out):
+def run_plot(ts, sj, out, *extra):
     return subprocess.run(
-        [PYTHON, SCRIPT, "--timeseries", ts, "--summary", sj, "--out-dir", out],
+        [PYTHON, SCRIPT, "--timeseries", ts, "--summary", sj, "--out-dir", out,
+         *extra],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, timeout=300)
 
 
@@ -134,6 +135,25 @@ class PlotTest(unittest.TestCase):
         legend_agents = [t for t in texts if t in ids]
         self.assertLessEqual(len(legend_agents), 12)
         self.assertTrue(any("more agents" in t for t in texts))
+
+    def test_warnings_are_one_line_each(self):
+        # DejaVu Sans has no CJK glyphs: matplotlib warns while drawing the legend.
+        ts, sj = write_run(self.tmp, ["B1", "\u4e2d\u6587"], rows=21)
+        proc = run_plot(ts, sj, os.path.join(self.tmp, "fig"))
+        self.assertEqual(proc.returncode, 0, proc.stderr)
+        lines = proc.stderr.splitlines()
+        self.assertTrue(lines, "expected matplotlib's missing-glyph warnings")
+        for line in lines:
+            self.assertTrue(line.startswith("perron: warning: "), line)
+        self.assertTrue(any("Glyph" in line for line in lines), proc.stderr)
+
+    def test_quiet_suppresses_warnings(self):
+        ts, sj = write_run(self.tmp, ["B1", "\u4e2d\u6587"], rows=21)
+        out = os.path.join(self.tmp, "fig")
+        proc = run_plot(ts, sj, out, "--quiet")
+        self.assertEqual(proc.returncode, 0, proc.stderr)
+        self.assertEqual(proc.stderr, "")
+        self.assertEqual(sorted(os.listdir(out)), sorted(FIGURES))
 
     def _check_error(self, ts, sj, expect_in_message):
         out = os.path.join(self.tmp, "figures")

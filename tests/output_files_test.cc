@@ -1,0 +1,177 @@
+// Output files and inputs at the command line: the timeseries.csv/summary.json pair always
+// matches; unwritable outputs are run-time failures (exit 1) and bad input paths input errors
+// (exit 2); hostile inputs (/dev/zero, a size line asking for 10^8 agents, control characters
+// in ids) give one line naming the file; an installed perron finds its installed plotting module.
+#include <gtest/gtest.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
+#include <string>
+
+#include "perron/atomic_file.hpp"
+
+namespace {
+
+namespace fs = std::filesystem;
+
+struct CliRun {
+  int code = -1;
+  std::string out, err;
+};
+
+class OutputFiles : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    dir_ = fs::temp_directory_path() /
+           ("perron-output-" + std::to_string(::getpid()) + "-" +
+            ::testing::UnitTest::GetInstance()->current_test_info()->name());
+    fs::remove_all(dir_);
+    fs::create_directories(dir_);
+  }
+  void TearDown() override { fs::remove_all(dir_); }
+
+  std::string file(const std::string& name, const std::string& contents) {
+    const fs::path p = dir_ / name;
+    std::ofstream(p, std::ios::binary) << contents;
+    return p.string();
+  }
+
+  CliRun run(const std::string& command) {
+    const std::string out = (dir_ / "stdout.txt").string(), err = (dir_ / "stderr.txt").string();
+    const std::string cmd = command + " >" + out + " 2>" + err;
+    const int status = std::system(cmd.c_str());
+    CliRun r;
+    r.code = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
+    r.out = perron::read_file(out);
+    r.err = perron::read_file(err);
+    return r;
+  }
+  CliRun perron(const std::string& args) { return run(std::string(PERRON_CLI) + " " + args); }
+
+  // Exit `code` and exactly one line "perron: error: <prefix>...".
+  static void expect_one_line(const CliRun& r, int code, const std::string& prefix,
+                              const std::string& fragment = "") {
+    EXPECT_EQ(r.code, code) << r.err;
+    EXPECT_EQ(r.err.rfind("perron: error: " + prefix, 0), 0u) << r.err;
+    EXPECT_EQ(std::count(r.err.begin(), r.err.end(), '\n'), 1) << r.err;
+    EXPECT_NE(r.err.find(fragment), std::string::npos) << r.err;
+  }
+
+  std::vector<std::string> listing(const fs::path& dir) const {
+    std::vector<std::string> names;
+    for (const auto& entry : fs::directory_iterator(dir)) names.push_back(entry.path().filename());
+    std::sort(names.begin(), names.end());
+    return names;
+  }
+
+  fs::path dir_;
+};
+
+TEST_F(OutputFiles, PairStaysTogetherWhenSummaryCannotBeReplaced) {
+  // Before: the new timeseries.csv was renamed into place, then summary.json failed, leaving a
+  // timeseries of one run beside the summary of another.
+  const fs::path out = dir_ / "out";
+  ASSERT_EQ(perron("simulate --no-plots --quiet --out " + out.string()).code, 0);
+  const std::string old_timeseries = perron::read_file(out / "timeseries.csv");
+  fs::remove(out / "summary.json");
+  fs::create_directories(out / "summary.json" / "blocker");  // cannot be replaced by a file
+  const CliRun r = perron("simulate --no-plots --quiet --record B1 --out " + out.string());
+  expect_one_line(r, 1, (out / "summary.json").string() + ": ", "cannot rename");
+  EXPECT_EQ(perron::read_file(out / "timeseries.csv"), old_timeseries);
+  EXPECT_EQ(listing(out), (std::vector<std::string>{"summary.json", "timeseries.csv"}));
+  // Once the obstacle is gone, the run writes the new pair.
+  fs::remove_all(out / "summary.json");
+  ASSERT_EQ(perron("simulate --no-plots --quiet --record B1 --out " + out.string()).code, 0);
+  EXPECT_EQ(perron::read_file(out / "timeseries.csv").rfind("time,V[B1],Q[B1]", 0), 0u);
+}
+
+TEST_F(OutputFiles, UnwritableOutputIsARunFailure) {
+  // Before: exit 2, as if the input were bad. The environment refused: exit 1.
+  const std::string blocker = file("a-file", "x");
+  const CliRun r = perron("simulate --no-plots --quiet --out " + blocker + "/sub");
+  expect_one_line(r, 1, blocker + "/sub: ", "cannot create output directory");
+  // A file of the output set that cannot be replaced (here: a directory is in its place).
+  fs::create_directories(dir_ / "gen" / "edges.csv" / "blocker");
+  const fs::path edges = dir_ / "gen" / "edges.csv";
+  expect_one_line(
+      perron("generate --family ring --nodes 5 --seed 1 --out " + (dir_ / "gen").string()), 1,
+      edges.string() + ": ", "cannot rename");
+}
+
+TEST_F(OutputFiles, BadInputPathIsAnInputError) {
+  const std::string missing = (dir_ / "missing.csv").string();
+  expect_one_line(perron("centrality --graph " + missing), 2, missing + ": ", "cannot open");
+  expect_one_line(perron("centrality --graph " + dir_.string()), 2, dir_.string() + ": ",
+                  "directory");
+}
+
+TEST_F(OutputFiles, HostileGraphInputsGiveOneLineNamingTheFile) {
+  // Before: /dev/zero was read until memory ran out, the .mtx allocated 6 GB for 55 s; both
+  // ended in a bare "perron: error: std::bad_alloc".
+  const auto start = std::chrono::steady_clock::now();
+  expect_one_line(perron("centrality --graph /dev/zero"), 2, "/dev/zero: ", "device");
+  const std::string mtx = file("huge.mtx",
+                               "%%MatrixMarket matrix coordinate pattern general\n"
+                               "100000000 100000000 2\n1 2\n2 1\n");
+  expect_one_line(perron("centrality --graph " + mtx), 2, mtx + ":2: ", "100000000 agents");
+  const std::string nan = file("nan.mtx",
+                               "%%MatrixMarket matrix coordinate real general\n"
+                               "2 2 2\n1 2 1\n2 1 nan\n");
+  expect_one_line(perron("centrality --graph " + nan), 2, nan + ":4: ", "'nan'");
+  EXPECT_LT(std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count(), 10);
+}
+
+TEST_F(OutputFiles, ControlCharactersInIdsAreRefusedAndNotEchoed) {
+  // Before: an id with a CR passed the reader and broke timeseries.csv and the figures later.
+  const std::string edges = file("edges.csv", "source,target\nB1,B2\nB2,B\r\x1b[2J3\nB3,B1\n");
+  const CliRun r = perron("centrality --graph " + edges);
+  expect_one_line(r, 2, edges + ":3: ", "control character");
+  EXPECT_NE(r.err.find("B\\x0d\\x1b[2J3"), std::string::npos) << r.err;
+  EXPECT_EQ(r.err.find('\x1b'), std::string::npos);
+  EXPECT_EQ(r.err.find('\r'), std::string::npos);
+}
+
+TEST_F(OutputFiles, BuildTreeCliFindsItsPlottingModule) {
+  const fs::path out = dir_ / "out";
+  const CliRun r = perron("simulate --quiet --out " + out.string());
+  ASSERT_EQ(r.code, 0) << r.err;
+  EXPECT_EQ(r.err, "");
+  EXPECT_EQ(listing(out / "figures"),
+            (std::vector<std::string>{"soc_power.png", "soc_power.svg", "voltage_reactive.png",
+                                      "voltage_reactive.svg"}));
+}
+
+TEST_F(OutputFiles, InstalledCliFindsItsInstalledPlottingModule) {
+  // Install this build tree to a fresh prefix and run the installed perron from an unrelated
+  // directory: the figures must come from PREFIX/share/perron/python, since nothing of the
+  // source or build tree is known to the installed program.
+  const fs::path build = fs::path(PERRON_CLI).parent_path();
+  ASSERT_TRUE(fs::exists(build / "cmake_install.cmake")) << build;
+#ifdef PERRON_CMAKE_COMMAND
+  const std::string cmake = PERRON_CMAKE_COMMAND;
+#else
+  const std::string cmake = "cmake";
+#endif
+  const fs::path prefix = dir_ / "prefix";
+  const CliRun install =
+      run(cmake + " --install " + build.string() + " --prefix " + prefix.string());
+  ASSERT_EQ(install.code, 0) << install.err;
+  ASSERT_TRUE(fs::exists(prefix / "share" / "perron" / "python" / "perron_plot.py"));
+  const fs::path out = dir_ / "out";
+  const CliRun r = run("cd / && " + (prefix / "bin" / "perron").string() +
+                       " simulate --quiet --out " + out.string());
+  ASSERT_EQ(r.code, 0) << r.err;
+  EXPECT_EQ(r.err, "");
+  EXPECT_EQ(listing(out / "figures").size(), 4u);
+  // Without the installed module it must say so (one line, exit 1), not find another copy.
+  fs::remove_all(prefix / "share" / "perron" / "python");
+  const CliRun missing = run("cd / && " + (prefix / "bin" / "perron").string() +
+                             " simulate --quiet --out " + out.string());
+  expect_one_line(missing, 1, "plotting module perron_plot.py not found beside ");
+}
+
+}  // namespace

@@ -4,6 +4,7 @@
 #include <limits.h>
 #include <pthread.h>
 #include <sys/stat.h>
+#include <time.h>
 #include <unistd.h>
 
 #include <atomic>
@@ -12,6 +13,7 @@
 #include <cstring>
 #include <mutex>
 #include <new>
+#include <optional>
 #include <set>
 #include <stdexcept>
 #include <string>
@@ -43,7 +45,16 @@ TemporarySlot g_temporaries[kMaxTemporariesInFlight];
 
 constexpr int kCleanupSignals[] = {SIGINT, SIGTERM, SIGHUP};
 
+// Commits (renames of a set) running now. The committing thread blocks the cleanup signals,
+// but a process-directed signal may land in another thread: its handler then waits (bounded,
+// 5 s) for the commit to finish, so that the set is not left half-renamed by the process dying.
+std::atomic<int> g_commits_in_progress{0};
+
 extern "C" void remove_temporaries_and_reraise(int sig) {
+  for (int i = 0; i < 500 && g_commits_in_progress.load() > 0; ++i) {
+    struct timespec ten_ms = {0, 10 * 1000 * 1000};
+    ::nanosleep(&ten_ms, nullptr);
+  }
   remove_temporaries_in_flight();
   // Die exactly as the default disposition would: the signal is blocked while this handler runs,
   // so the re-raised one is delivered, with the default action, when the handler returns.
@@ -169,7 +180,6 @@ struct Staged {
   int slot = -1;
   bool tmp_exists = false;
   bool has_backup = false;
-  bool committed = false;
 };
 
 // Removes what is left of a commit that did not finish: temporaries and backups (the restore
@@ -177,11 +187,15 @@ struct Staged {
 class StagedSet {
  public:
   explicit StagedSet(std::size_t n) : files_(n) {}
-  ~StagedSet() {
+  ~StagedSet() { cleanup(); }
+  // Idempotent; after a successful commit only the backups are left to remove.
+  void cleanup() {
     for (Staged& s : files_) {
       if (s.tmp_exists) ::unlink(s.tmp.c_str());
       if (s.has_backup) ::unlink(s.backup.c_str());
+      s.tmp_exists = s.has_backup = false;
       unregister_temporary(s.slot);
+      s.slot = -1;
     }
   }
   StagedSet(const StagedSet&) = delete;
@@ -221,6 +235,58 @@ void write_temporary(Staged& s, std::string_view contents) {
   if (const int err = fd.close()) throw RunFailure("cannot close: " + errno_text(err), where);
 }
 
+// Renames every temporary over its destination; on a failure puts back what was replaced and
+// returns the error (the caller removes the leftovers).
+std::optional<RunFailure> commit(StagedSet& staged, bool is_set) {
+  // Backups first, so that a failure to make one still leaves every destination untouched. A
+  // hard link costs no copy and rename(backup, dest) puts the old file back atomically. A
+  // directory in the way gets none: the rename onto it fails below, and it is left alone.
+  for (std::size_t i = 0; i < staged.size(); ++i) {
+    Staged& s = staged[i];
+    struct stat st;
+    if (::lstat(s.dest.c_str(), &st) != 0 || S_ISDIR(st.st_mode)) continue;
+    ::unlink(s.backup.c_str());  // a stale one of an earlier process with the same pid
+    if (::link(s.dest.c_str(), s.backup.c_str()) != 0) {
+      return RunFailure("cannot keep the previous file while replacing it ('" + s.backup.string() +
+                            "'): " + errno_text(errno),
+                        s.dest.string());
+    }
+    s.has_backup = true;
+  }
+  for (std::size_t i = 0; i < staged.size(); ++i) {
+    Staged& s = staged[i];
+    if (::rename(s.tmp.c_str(), s.dest.c_str()) == 0) {
+      s.tmp_exists = false;
+      continue;
+    }
+    const int err = errno;
+    // Put back what was already replaced: all old, never a mix.
+    std::string unrestored;
+    for (std::size_t j = 0; j < i; ++j) {
+      Staged& r = staged[j];
+      const int rc =
+          r.has_backup ? ::rename(r.backup.c_str(), r.dest.c_str()) : ::unlink(r.dest.c_str());
+      if (rc == 0) {
+        r.has_backup = false;
+      } else if (r.has_backup) {
+        // Keep the backup: it is the only copy of the previous contents.
+        unrestored += (unrestored.empty() ? "" : ", ") + r.dest.string() + " (kept as " +
+                      r.backup.string() + ")";
+        r.has_backup = false;
+      } else {
+        unrestored += (unrestored.empty() ? "" : ", ") + r.dest.string();
+      }
+    }
+    std::string message = "cannot rename the temporary file into place: " + errno_text(err);
+    if (is_set) {
+      message += unrestored.empty() ? "; the other files of the set were left as they were"
+                                    : "; could not restore the previous " + unrestored;
+    }
+    return RunFailure(message, s.dest.string());
+  }
+  return std::nullopt;
+}
+
 }  // namespace
 
 void remove_temporaries_in_flight() noexcept {
@@ -247,54 +313,18 @@ void write_files_atomic(std::span<const OutputFile> files) {
   // Phase 1: every temporary written and flushed; a failure here changes no destination.
   for (std::size_t i = 0; i < files.size(); ++i) write_temporary(staged[i], files[i].contents);
 
-  // Phase 2: the commit, not interruptible by the cleanup signals.
-  const CleanupSignalsBlocked blocked;
-  // Backups first, so that a failure to make one still leaves every destination untouched. A
-  // hard link costs no copy and rename(backup, dest) puts the old file back atomically. A
-  // directory in the way gets none: the rename onto it fails below, and it is left alone.
-  for (std::size_t i = 0; i < staged.size(); ++i) {
-    Staged& s = staged[i];
-    struct stat st;
-    if (::lstat(s.dest.c_str(), &st) != 0 || S_ISDIR(st.st_mode)) continue;
-    ::unlink(s.backup.c_str());  // a stale one of an earlier process with the same pid
-    if (::link(s.dest.c_str(), s.backup.c_str()) != 0) {
-      throw RunFailure("cannot keep the previous file while replacing it ('" + s.backup.string() +
-                           "'): " + errno_text(errno),
-                       s.dest.string());
-    }
-    s.has_backup = true;
+  // Phase 2: the commit, with the cleanup signals blocked in this thread and the handler (should
+  // another thread receive one) waiting for it; what is left over is removed before the signals
+  // are let through.
+  std::optional<RunFailure> failure;
+  {
+    const CleanupSignalsBlocked blocked;
+    g_commits_in_progress.fetch_add(1);
+    failure = commit(staged, files.size() > 1);
+    staged.cleanup();
+    g_commits_in_progress.fetch_sub(1);
   }
-  for (std::size_t i = 0; i < staged.size(); ++i) {
-    Staged& s = staged[i];
-    if (::rename(s.tmp.c_str(), s.dest.c_str()) == 0) {
-      s.tmp_exists = false;
-      s.committed = true;
-      continue;
-    }
-    const int err = errno;
-    // Put back what was already replaced: all old, never a mix.
-    std::string unrestored;
-    for (std::size_t j = 0; j < i; ++j) {
-      Staged& r = staged[j];
-      const int rc =
-          r.has_backup ? ::rename(r.backup.c_str(), r.dest.c_str()) : ::unlink(r.dest.c_str());
-      if (rc == 0) {
-        r.has_backup = false;
-      } else {
-        unrestored += (unrestored.empty() ? "" : ", ") + r.dest.string();
-      }
-    }
-    std::string message = "cannot rename the temporary file into place: " + errno_text(err);
-    if (files.size() > 1) {
-      message += unrestored.empty() ? "; the other files of the set were left as they were"
-                                    : "; could not restore the previous " + unrestored;
-    }
-    throw RunFailure(message, s.dest.string());
-  }
-  for (std::size_t i = 0; i < staged.size(); ++i) {
-    if (staged[i].has_backup && ::unlink(staged[i].backup.c_str()) == 0)
-      staged[i].has_backup = false;
-  }
+  if (failure) throw *failure;
   std::set<fs::path> dirs;
   for (std::size_t i = 0; i < staged.size(); ++i) dirs.insert(staged[i].dest.parent_path());
   for (const fs::path& dir : dirs) sync_directory(dir);

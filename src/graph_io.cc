@@ -126,7 +126,7 @@ std::string control_message(std::string_view what, std::string_view id, std::siz
 // std::bad_alloc and std::length_error never leave a reader: a file whose contents do not fit
 // in memory is reported like any other input that cannot be used.
 [[noreturn]] void throw_out_of_memory(const std::string& file_name, int line) {
-  throw InputError("not enough memory to hold the graph read so far", file_name, line);
+  throw InputError("not enough memory for the graph in this file", file_name, line);
 }
 
 // Reads the first non-blank line and requires it to be `first,second`.

@@ -10,6 +10,7 @@
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
+#include <sstream>
 #include <string>
 
 #include "perron/atomic_file.hpp"
@@ -143,6 +144,55 @@ TEST_F(OutputFiles, BuildTreeCliFindsItsPlottingModule) {
   EXPECT_EQ(listing(out / "figures"),
             (std::vector<std::string>{"soc_power.png", "soc_power.svg", "voltage_reactive.png",
                                       "voltage_reactive.svg"}));
+}
+
+// The paper's case with agent B2 renamed to a CJK id: DejaVu Sans has no such glyph, so
+// matplotlib warns while drawing the legend.
+std::string cjk_scenario() {
+  std::string toml =
+      perron::read_file(std::string(PERRON_SOURCE_DIR) + "/examples/paper_case.toml");
+  for (std::size_t at; (at = toml.find("\"B2\"")) != std::string::npos;)
+    toml.replace(at, 4, "\"\xe4\xb8\xad\"");
+  return toml;
+}
+
+TEST_F(OutputFiles, QuietSuppressesMatplotlibWarnings) {
+  // Before: matplotlib's warnings (two lines each, with a source line) showed despite --quiet.
+  const std::string scenario = file("cjk.toml", cjk_scenario());
+  const CliRun r = perron("simulate " + scenario + " --quiet --out " + (dir_ / "out").string());
+  ASSERT_EQ(r.code, 0) << r.err;
+  EXPECT_EQ(r.err, "");
+  EXPECT_EQ(listing(dir_ / "out" / "figures").size(), 4u);
+}
+
+TEST_F(OutputFiles, PlotWarningsAreOneLineEach) {
+  const std::string scenario = file("cjk.toml", cjk_scenario());
+  const CliRun r = perron("simulate " + scenario + " --out " + (dir_ / "out").string());
+  ASSERT_EQ(r.code, 0) << r.err;
+  std::istringstream lines(r.err);
+  int glyph_warnings = 0;
+  for (std::string line; std::getline(lines, line);) {
+    EXPECT_EQ(line.rfind("perron: ", 0), 0u) << line;  // no indented source lines, no traceback
+    if (line.rfind("perron: warning: ", 0) == 0 && line.find("Glyph") != std::string::npos)
+      ++glyph_warnings;
+  }
+  EXPECT_GT(glyph_warnings, 0) << r.err;
+}
+
+TEST_F(OutputFiles, AFailingPlotIsOneLine) {
+  // Before: a failing plot printed its Python traceback. PERRON_PYTHON points at a stand-in that
+  // fails the way a Python program does; the CLI reports one line, exit 1, no traceback.
+  const std::string fake = file("fake-python",
+                                "#!/bin/sh\n"
+                                "echo 'Traceback (most recent call last):' >&2\n"
+                                "echo '  File \"x.py\", line 1, in <module>' >&2\n"
+                                "echo 'ValueError: bad figure size' >&2\n"
+                                "exit 1\n");
+  fs::permissions(fake, fs::perms::owner_all);
+  const CliRun r = run("PERRON_PYTHON=" + fake + " " + std::string(PERRON_CLI) +
+                       " simulate --quiet --out " + (dir_ / "out").string());
+  expect_one_line(r, 1, "plotting failed (exit 1): ValueError: bad figure size");
+  EXPECT_EQ(r.err.find("Traceback"), std::string::npos);
 }
 
 TEST_F(OutputFiles, InstalledCliFindsItsInstalledPlottingModule) {

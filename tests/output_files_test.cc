@@ -136,16 +136,6 @@ TEST_F(OutputFiles, ControlCharactersInIdsAreRefusedAndNotEchoed) {
   EXPECT_EQ(r.err.find('\r'), std::string::npos);
 }
 
-TEST_F(OutputFiles, BuildTreeCliFindsItsPlottingModule) {
-  const fs::path out = dir_ / "out";
-  const CliRun r = perron("simulate --quiet --out " + out.string());
-  ASSERT_EQ(r.code, 0) << r.err;
-  EXPECT_EQ(r.err, "");
-  EXPECT_EQ(listing(out / "figures"),
-            (std::vector<std::string>{"soc_power.png", "soc_power.svg", "voltage_reactive.png",
-                                      "voltage_reactive.svg"}));
-}
-
 // The paper's case with agent B2 renamed to a CJK id: DejaVu Sans has no such glyph, so
 // matplotlib warns while drawing the legend.
 std::string cjk_scenario() {
@@ -158,6 +148,7 @@ std::string cjk_scenario() {
 
 TEST_F(OutputFiles, QuietSuppressesMatplotlibWarnings) {
   // Before: matplotlib's warnings (two lines each, with a source line) showed despite --quiet.
+  // This also checks that the build tree's CLI finds its plotting module (build/python).
   const std::string scenario = file("cjk.toml", cjk_scenario());
   const CliRun r = perron("simulate " + scenario + " --quiet --out " + (dir_ / "out").string());
   ASSERT_EQ(r.code, 0) << r.err;

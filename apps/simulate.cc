@@ -157,11 +157,24 @@ int run_simulate(const SimulateArgs& args) {
   if (!args.no_plots) {
     // The CLI, not the library, decides which interpreter and module draw the figures: the
     // module installed with this executable (or copied beside it in the build tree), and
-    // $PERRON_PYTHON or Debian's /usr/bin/python3 (which has python3-matplotlib).
+    // $PERRON_PYTHON, else Debian's /usr/bin/python3 (which has python3-matplotlib), else the
+    // first python3 on $PATH.
     PlotOptions plot_options;
     plot_options.quiet = args.quiet;
-    if (const char* python = std::getenv("PERRON_PYTHON"); python && *python)
+    if (const char* python = std::getenv("PERRON_PYTHON"); python && *python) {
       plot_options.python = python;
+    } else if (!fs::exists(plot_options.python, ec)) {
+      const std::string path = std::getenv("PATH") ? std::getenv("PATH") : "";
+      for (std::size_t begin = 0; begin <= path.size();) {
+        const std::size_t end = std::min(path.find(':', begin), path.size());
+        const fs::path candidate = fs::path(path.substr(begin, end - begin)) / "python3";
+        if (end > begin && ::access(candidate.c_str(), X_OK) == 0) {
+          plot_options.python = candidate;
+          break;
+        }
+        begin = end + 1;
+      }
+    }
     const fs::path exe = fs::read_symlink("/proc/self/exe", ec);
     const std::optional<fs::path> script = plot_script_beside(exe);
     if (!script) {

@@ -28,10 +28,13 @@ if(PERRON_SANITIZE)
   add_link_options(-fsanitize=address,undefined)
 endif()
 
-# Where the CLI finds the plotting module: the source tree when run from the build tree, the
-# installed copy otherwise (see src/plotting.cc).
-set(PERRON_PYTHON_SOURCE_DIR "${CMAKE_CURRENT_SOURCE_DIR}/python")
-set(PERRON_PYTHON_INSTALL_DIR "${CMAKE_INSTALL_FULL_DATADIR}/perron/python")
+# Where the CLI finds the plotting module: relative to its own executable, never at an absolute
+# path baked in (see plot_script_beside in include/perron/plotting.hpp). Installed, that is
+# BINDIR/<this relative path>/perron_plot.py; in the build tree, the copy made next to the CLI
+# (perron_python_module below).
+set(PERRON_PYTHON_INSTALL_DIR "${CMAKE_INSTALL_DATADIR}/perron/python")
+file(RELATIVE_PATH PERRON_PYTHON_RELATIVE_DIR "${CMAKE_INSTALL_FULL_BINDIR}"
+     "${CMAKE_INSTALL_FULL_DATADIR}/perron/python")
 
 # PERRON_DEV_MODULES (developers only): a list of module names; when set, only src/NAME.cc and
 # tests/NAME_test.cc of those modules are built (and no CLI), so that one module can be worked
@@ -135,8 +138,7 @@ perron_link(perron_sim PUBLIC perron_core
 perron_link(perron PUBLIC perron_sim
   PRIVATE tomlplusplus::tomlplusplus nlohmann_json::nlohmann_json fmt::fmt)
 target_compile_definitions(perron PRIVATE
-  PERRON_PYTHON_SOURCE_DIR="${PERRON_PYTHON_SOURCE_DIR}"
-  PERRON_PYTHON_INSTALL_DIR="${PERRON_PYTHON_INSTALL_DIR}")
+  PERRON_PYTHON_RELATIVE_DIR="${PERRON_PYTHON_RELATIVE_DIR}")
 add_library(perron::control ALIAS perron_control)
 add_library(perron::core ALIAS perron_core)
 add_library(perron::sim ALIAS perron_sim)
@@ -153,6 +155,16 @@ target_compile_options(perron_cli PRIVATE -Wall -Wextra -Wpedantic)
 target_link_libraries(perron_cli PRIVATE perron CLI11::CLI11 fmt::fmt nlohmann_json::nlohmann_json)
 
 install(TARGETS perron_cli RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
+# The build tree's CLI (in this directory) finds the plotting module in ./python, copied at build
+# time whenever python/perron_plot.py changes.
+add_custom_command(
+  OUTPUT ${CMAKE_CURRENT_BINARY_DIR}/python/perron_plot.py
+  COMMAND ${CMAKE_COMMAND} -E copy ${CMAKE_CURRENT_SOURCE_DIR}/python/perron_plot.py
+          ${CMAKE_CURRENT_BINARY_DIR}/python/perron_plot.py
+  DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/python/perron_plot.py
+  COMMENT "Copying the plotting module into the build tree")
+add_custom_target(perron_python_module ALL DEPENDS ${CMAKE_CURRENT_BINARY_DIR}/python/perron_plot.py)
+add_dependencies(perron_cli perron_python_module)
 endif()
 # One export set per component, so that find_package(perron COMPONENTS core) loads (and finds
 # the dependencies of) only what it asks for (cmake/perronConfig.cmake.in).
@@ -168,7 +180,7 @@ foreach(c control core sim perron)
     DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/perron)
 endforeach()
 install(DIRECTORY include/perron DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
-install(DIRECTORY python/ DESTINATION ${CMAKE_INSTALL_DATADIR}/perron/python
+install(DIRECTORY python/ DESTINATION ${PERRON_PYTHON_INSTALL_DIR}
   FILES_MATCHING PATTERN "*.py")
 include(CMakePackageConfigHelpers)
 configure_package_config_file(cmake/perronConfig.cmake.in

@@ -20,7 +20,8 @@ target_link_libraries(perron_tests PRIVATE perron GTest::gtest_main rapidcheck f
   nlohmann_json::nlohmann_json Spectra::Spectra)
 target_compile_definitions(perron_tests PRIVATE PERRON_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 if(TARGET perron_cli)
-  target_compile_definitions(perron_tests PRIVATE PERRON_CLI="$<TARGET_FILE:perron_cli>")
+  target_compile_definitions(perron_tests PRIVATE PERRON_CLI="$<TARGET_FILE:perron_cli>"
+    PERRON_CMAKE_COMMAND="${CMAKE_COMMAND}")
   add_dependencies(perron_tests perron_cli)
 endif()
 gtest_discover_tests(perron_tests DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 300)

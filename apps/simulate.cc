@@ -4,10 +4,12 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <charconv>
 #include <chrono>
 #include <filesystem>
 #include <iostream>
 #include <optional>
+#include <set>
 #include <string>
 #include <vector>
 
@@ -99,9 +101,10 @@ int run_simulate(const SimulateArgs& args) {
                           : load_scenario(args.scenario);
   if (!args.record.empty() && args.record_every > 0)
     throw InputError("give --record or --record-every, not both");
+  // A repeated id would give repeated columns in timeseries.csv.
+  for (std::set<std::string> seen; const std::string& id : args.record)
+    if (!seen.insert(id).second) throw InputError("--record lists agent '" + id + "' twice");
   if (!args.record.empty()) scenario.record = args.record;
-  if (args.record_every < 0)
-    throw InputError(fmt::format("--record-every must be >= 1, got {}", args.record_every));
   const ClosedLoopModel model = scenario_model(scenario);
   const ModelStability stability = analyze_model(model);
   if (!stability.spectra_computed && !args.quiet) {
@@ -181,8 +184,19 @@ Runner add_simulate(CLI::App& app) {
                   "Agents whose traces are written (comma-separated ids; default: [output] "
                   "record, else all)")
       ->delimiter(',');
+  // record_every = 0 means "not given", so the given value is checked on its text: K = 0 would
+  // otherwise silently record every agent.
   cmd->add_option("--record-every", args->record_every,
-                  "Write the traces of every K-th agent (0, K, 2K, ...)");
+                  "Write the traces of every K-th agent (0, K, 2K, ...), K >= 1")
+      ->check(CLI::Validator(
+          [](const std::string& text) -> std::string {
+            int k = 0;
+            const auto r = std::from_chars(text.data(), text.data() + text.size(), k);
+            if (r.ec == std::errc() && r.ptr == text.data() + text.size() && k < 1)
+              return "must be >= 1, got " + text;
+            return "";
+          },
+          ""));
   return [cmd, args]() { return *cmd ? run_simulate(*args) : -1; };
 }
 

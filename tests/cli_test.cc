@@ -377,3 +377,73 @@ TEST_F(Cli, BenchPrintsTheContractKeys) {
 }
 
 }  // namespace
+
+namespace {
+
+// Every numeric option of every command refuses what CLI11 would silently convert: nan, inf,
+// out-of-range and subnormal numbers, and an empty value (CLI11 turns '' into 0 or the
+// default). Refused input writes nothing.
+TEST_F(Cli, NumericOptionsRefuseNonFiniteAndEmptyValues) {
+  const std::string g = file("edges.csv", kEdges), t = file("target.csv", kTarget);
+  const std::string out = (dir_ / "gen").string();
+  for (const char* bad : {"nan", "inf", "-inf", "1e400", "''"}) {
+    expect_input_error(
+        perron("generate --scenario --nodes 10 --duration " + std::string(bad) + " --out " + out),
+        "--duration: ");
+    EXPECT_FALSE(fs::exists(out)) << bad;
+  }
+  expect_input_error(perron("weights --graph " + g + " --target " + t + " --eigenvalue ''"),
+                     "--eigenvalue: ", "empty value");
+  expect_input_error(perron("weights --graph " + g + " --target " + t + " --eigenvalue 1e-310"),
+                     "--eigenvalue: ", "normal double range");
+  expect_input_error(perron("analyze --graph " + g + " --target " + t + " --kP nan"),
+                     "--kP: ", "finite");
+  expect_input_error(perron("bench --nodes 20 --error-bias inf"), "--error-bias: ", "finite");
+  expect_input_error(perron("bench --nodes ''"), "--nodes: ", "empty value");
+  expect_input_error(perron("simulate --no-plots --record-every ''"),
+                     "--record-every: ", "empty value");
+  // Ordinary values still pass.
+  ASSERT_EQ(perron("weights --graph " + g + " --target " + t + " --eigenvalue 2.5").code, 0);
+}
+
+// CLI11 reads integers with strtoull base 0: "-1" wrapped to 2^64 - 1, "2^64" saturated to it
+// and "010" was octal 8.
+TEST_F(Cli, IntegerOptionsRefuseOutOfRangeAndNonDecimal) {
+  const std::string out = (dir_ / "gen").string();
+  for (const char* bad : {"-1", "18446744073709551616", "010", "0x10"}) {
+    expect_input_error(perron("generate --nodes 10 --seed " + std::string(bad) + " --out " + out),
+                       "--seed: ", bad);
+    expect_input_error(perron("bench --nodes 20 --seed " + std::string(bad)), "--seed: ", bad);
+  }
+  EXPECT_FALSE(fs::exists(out));
+  const CliRun max = perron("generate --nodes 10 --seed 18446744073709551615 --out " + out);
+  ASSERT_EQ(max.code, 0) << max.err;
+  const CliRun other = perron("generate --nodes 10 --seed 18446744073709551614 --out " + out + "2");
+  ASSERT_EQ(other.code, 0) << other.err;
+  EXPECT_NE(perron::read_file(out + "/edges.csv"), perron::read_file(out + "2/edges.csv"));
+}
+
+TEST_F(Cli, UnknownSubcommandIsNamed) {
+  expect_input_error(perron("simulat --no-plots"), "unknown subcommand 'simulat'", "simulate");
+  expect_input_error(perron(""), "", "subcommand");
+}
+
+TEST_F(Cli, RecordEveryZeroAndRepeatedRecordIdsAreRefused) {
+  const std::string out = (dir_ / "out").string();
+  expect_input_error(perron("simulate --no-plots --record-every 0 --out " + out),
+                     "--record-every: ", ">= 1");
+  expect_input_error(perron("simulate --no-plots --record B1,B2,B1 --out " + out), "",
+                     "'B1' twice");
+  EXPECT_FALSE(fs::exists(out));
+}
+
+// An id with control bytes (here ESC and a CR) is quoted as \xNN in the one error line.
+TEST_F(Cli, ErrorLinesNeverEchoControlBytes) {
+  const CliRun r = perron("simulate --no-plots --record \"$(printf 'B\\033[31m\\rX')\" --out " +
+                          (dir_ / "out").string());
+  expect_input_error(r, "", "unknown agent 'B\\x1b[31m\\x0dX'");
+  EXPECT_EQ(r.err.find('\x1b'), std::string::npos);
+  EXPECT_EQ(r.err.find('\r'), std::string::npos);
+}
+
+}  // namespace

@@ -1,5 +1,6 @@
 #include "perron/pipeline_bench.hpp"
 
+#include <fmt/core.h>
 #include <sys/resource.h>
 
 #include <algorithm>
@@ -7,7 +8,6 @@
 #include <cmath>
 #include <nlohmann/json.hpp>
 #include <random>
-#include <stdexcept>
 #include <utility>
 #include <vector>
 #ifdef _OPENMP
@@ -58,9 +58,24 @@ void PipelineBenchOptions::validate() const {
   g.degree = degree;
   g.seed = seed;
   g.validate();
-  if (!std::isfinite(duration) || duration < 0.0) {
-    throw InputError("duration must be finite and >= 0, got " + std::to_string(duration));
+  if (nodes > kMaxNodes)
+    throw InputError(fmt::format("bench: nodes must be <= {}, got {}", kMaxNodes, nodes));
+  if (static_cast<double>(nodes) * degree > kMaxLinks)
+    throw InputError(fmt::format("bench: nodes * degree must be <= {:g}, got {} * {}", kMaxLinks,
+                                 nodes, degree));
+  if (!std::isfinite(duration) || duration < 0.0 || duration > kMaxDuration) {
+    throw InputError(
+        fmt::format("bench: duration must be in [0, {:g}] s, got {}", kMaxDuration, duration));
   }
+  if (repetitions < 1 || repetitions > kMaxRepetitions) {
+    throw InputError(
+        fmt::format("bench: repetitions must be in [1, {}], got {}", kMaxRepetitions, repetitions));
+  }
+  if (!(rtol >= kMinRtol))
+    throw InputError(fmt::format("bench: rtol must be >= {:g}, got {}", kMinRtol, rtol));
+  if (error_bias && !(*error_bias <= kMaxErrorBias))
+    throw InputError(
+        fmt::format("bench: error_bias must be <= {:g}, got {}", kMaxErrorBias, *error_bias));
   SolverOptions s;
   s.rtol = rtol;
   s.atol = atol;
@@ -68,9 +83,6 @@ void PipelineBenchOptions::validate() const {
   s.controller = controller;
   s.error_bias = error_bias;
   s.validate();
-  if (repetitions < 1) {
-    throw InputError("repetitions must be >= 1, got " + std::to_string(repetitions));
-  }
 }
 
 PipelineBenchReport run_pipeline_bench(const PipelineBenchOptions& options) {
@@ -99,7 +111,7 @@ PipelineBenchReport run_pipeline_bench(const PipelineBenchOptions& options) {
   StrongComponents scc;
   report.scc_s = timed(reps, [&] { scc = strongly_connected_components(graph); });
   if (!scc.strongly_connected()) {
-    throw std::runtime_error("generated graph is not strongly connected");
+    throw RunFailure("bench: the generated graph is not strongly connected");
   }
 
   PerronResult rho;
@@ -109,8 +121,9 @@ PipelineBenchReport run_pipeline_bench(const PipelineBenchOptions& options) {
   perron_options.check_strong_connectivity = false;  // established (and timed) by the scc stage
   report.perron_root_s = timed(reps, [&] { rho = perron_root(graph, {}, perron_options); });
   if (!rho.converged) {
-    throw std::runtime_error("perron_root did not reach the certified gap (" +
-                             std::to_string(rho.relative_gap()) + ")");
+    throw RunFailure(fmt::format(
+        "bench: the Perron root did not reach the certified relative gap 1e-10 (gap {})",
+        rho.relative_gap()));
   }
 
   // Fleet parameters, as in bench/peers/simulate_scipy.py: KQ = KP = 1/capacity (the
@@ -159,7 +172,7 @@ PipelineBenchReport run_pipeline_bench(const PipelineBenchOptions& options) {
                                                  design(std::move(inv_kq), std::move(wq)),
                                                  design(std::move(inv_kp), std::move(wp)));
     if (!enable_structured_path(model)) {
-      throw std::runtime_error("closed-form weights were not recognised as structured");
+      throw RunFailure("bench: the closed-form weights were not recognised as structured");
     }
     // Seeded, unequal initial state (the peer's distributions): V ~ 1 + U(-0.05, 0.05),
     // Q ~ U(-0.1, 0.1), Vn = V + KQ Q, E ~ U(0.2, 0.9), P ~ U(-0.1, 0.1).
@@ -184,7 +197,7 @@ PipelineBenchReport run_pipeline_bench(const PipelineBenchOptions& options) {
     SimulationResult result;
     report.simulate_s = timed(reps, [&] { result = simulate(model, x0, sim); });
     if (!result.completed) {
-      throw std::runtime_error("simulation failed: " + result.failure);
+      throw RunFailure("bench: simulation stopped: " + result.failure);
     }
     report.simulated_time_s = result.end_time;
     report.steps = result.steps;

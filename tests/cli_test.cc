@@ -374,6 +374,11 @@ TEST_F(Cli, BenchPrintsTheContractKeys) {
   EXPECT_EQ(j["simulated_time_s"].get<double>(), 1.0);
   EXPECT_GE(j["rhs_evaluations"].get<long>(), j["steps"].get<long>());
   expect_input_error(perron("bench --nodes 10 --degree 20"), "", "degree");
+  // Arguments that used to hang the command are refused at once, naming the bound.
+  expect_input_error(perron("bench --nodes 20 --duration 1e12"), "", "duration must be in [0, ");
+  expect_input_error(perron("bench --nodes 20 --error-bias 1e300"), "", "error_bias must be <= ");
+  expect_input_error(perron("bench --nodes 20 --repetitions 2147483647"), "",
+                     "repetitions must be in [1, ");
 }
 
 }  // namespace

@@ -1,11 +1,15 @@
-// The pipeline benchmark: a small run returns consistent fields (no timing assertions).
+// The pipeline benchmark: a small run returns consistent fields; the stage timings are
+// checked against a wall clock around the whole call (they are disjoint parts of it).
 #include "perron/pipeline_bench.hpp"
 
 #include <gtest/gtest.h>
 
+#include <chrono>
 #include <nlohmann/json.hpp>
+#include <string>
 
 #include "perron/error.hpp"
+#include "test_support.hpp"
 
 namespace perron {
 namespace {
@@ -16,7 +20,9 @@ TEST(PipelineBench, SmallRunIsConsistent) {
   o.degree = 5;
   o.duration = 1.0;
   o.repetitions = 1;
+  const auto t0 = std::chrono::steady_clock::now();
   const PipelineBenchReport r = run_pipeline_bench(o);
+  const double wall = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   EXPECT_EQ(r.nodes, 2000);
   EXPECT_EQ(r.links, 2000 * 5);
   EXPECT_GE(r.threads, 1);
@@ -24,8 +30,18 @@ TEST(PipelineBench, SmallRunIsConsistent) {
   EXPECT_GE(r.rhs_evaluations, r.steps);
   EXPECT_GT(r.peak_rss_bytes, 0);
   EXPECT_DOUBLE_EQ(r.simulated_time_s, 1.0);
-  for (double t : {r.generate_s, r.scc_s, r.perron_root_s, r.design_weights_s, r.simulate_s})
-    EXPECT_GE(t, 0.0);
+  // With one repetition each stage time is one disjoint interval inside the call: every stage
+  // does work (> 0) and together they cannot exceed the wall time around the call. A stage
+  // timed in the wrong unit (ms for s) or timed twice breaks the sum.
+  double sum = 0.0;
+  for (double t : {r.generate_s, r.scc_s, r.perron_root_s, r.design_weights_s, r.simulate_s}) {
+    EXPECT_GT(t, 0.0);
+    sum += t;
+  }
+  EXPECT_LE(sum, wall);
+  // Simulating dominates at this size; a simulate_s that did not time the simulation would
+  // be far below the other stages.
+  EXPECT_GT(r.simulate_s, r.scc_s);
 
   const auto j = nlohmann::json::parse(pipeline_bench_json(r));
   for (const char* key :
@@ -81,6 +97,40 @@ TEST(PipelineBench, RejectsBadOptions) {
   o.family = "random";
   o.nodes = 1;
   EXPECT_THROW(run_pipeline_bench(o), InputError);
+}
+
+// Absurd arguments used to run without end (or allocate until memory ran out); each bound is
+// named in the message and the value at the bound itself is accepted by validate().
+TEST(PipelineBench, BoundsNameTheLimit) {
+  const auto refused = [](const PipelineBenchOptions& o, const std::string& fragment) {
+    const InputError e = testing::expect_input_error([&] { o.validate(); });
+    EXPECT_NE(std::string(e.what()).find(fragment), std::string::npos) << e.what();
+  };
+  PipelineBenchOptions o;
+  o.nodes = 100;
+  o.validate();
+  o.duration = 1e12;
+  refused(o, "duration must be in [0, 10000]");
+  o.duration = PipelineBenchOptions::kMaxDuration;
+  o.validate();
+  o.repetitions = 2147483647;
+  refused(o, "repetitions must be in [1, 1000]");
+  o.repetitions = PipelineBenchOptions::kMaxRepetitions;
+  o.validate();
+  o.error_bias = 1e300;
+  refused(o, "error_bias must be <= 100");
+  o.error_bias = PipelineBenchOptions::kMaxErrorBias;
+  o.validate();
+  o.rtol = 1e-300;
+  refused(o, "rtol must be >= 1e-14");
+  o.rtol = PipelineBenchOptions::kMinRtol;
+  o.validate();
+  o.nodes = PipelineBenchOptions::kMaxNodes + 1;
+  o.degree = 1;
+  refused(o, "nodes must be <= 10000000");
+  o.nodes = 1'000'000;
+  o.degree = 101;
+  refused(o, "nodes * degree must be <= 1e+08");
 }
 
 }  // namespace

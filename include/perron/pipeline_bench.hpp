@@ -23,7 +23,20 @@ struct PipelineBenchOptions {
   std::string method = "dormand-prince-7-4-5";  // an ARKODE explicit table (simulator.hpp)
   std::optional<std::string> controller;        // SolverOptions::controller (empty: ARKODE's)
   std::optional<double> error_bias;             // SolverOptions::error_bias (empty: ARKODE's)
-  // Throws InputError naming the violated constraint.
+
+  // Bounds that turn a mistyped argument into an error instead of a run that does not end
+  // (--duration 1e12, --error-bias 1e300, --repetitions 2147483647) or that allocates until
+  // memory runs out. Each is far above what the "Scale and speed" runs use (10^6 agents,
+  // degree 5, 10 s, 3 repetitions). The step count of an explicit method grows like
+  // duration * rtol^(-1/order) * error_bias^(1/order), so all three are bounded.
+  static constexpr NodeIndex kMaxNodes = 10'000'000;
+  static constexpr double kMaxLinks = 1e8;     // nodes * degree
+  static constexpr double kMaxDuration = 1e4;  // simulated seconds
+  static constexpr int kMaxRepetitions = 1000;
+  static constexpr double kMinRtol = 1e-14;       // ~ 50 ulp of 1: below it steps collapse
+  static constexpr double kMaxErrorBias = 100.0;  // ARKODE's default is 1.5
+
+  // Throws InputError naming the violated constraint (and the bound).
   void validate() const;
 };
 
@@ -42,7 +55,8 @@ struct PipelineBenchReport {
   std::int64_t peak_rss_bytes = 0;  // getrusage(RUSAGE_SELF).ru_maxrss, in bytes
 };
 
-// Throws InputError on bad options, std::runtime_error when the simulation fails.
+// Throws InputError on bad options, RunFailure when a stage the later ones need fails (the
+// Perron root does not converge, the simulation stops).
 PipelineBenchReport run_pipeline_bench(const PipelineBenchOptions& options);
 
 // One JSON object with the keys "nodes", "links", "threads", "generate_s", "scc_s",

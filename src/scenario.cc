@@ -1,8 +1,10 @@
 #include "perron/scenario.hpp"
 
+#include <fmt/core.h>
 #include <toml++/toml.h>
 
 #include <algorithm>
+#include <cfloat>
 #include <charconv>
 #include <cmath>
 #include <set>
@@ -16,6 +18,14 @@
 namespace perron {
 
 namespace {
+
+// Shortest text that reads back to the same double (fmt's default for doubles).
+std::string num(double v) { return fmt::format("{}", v); }
+
+// The most output samples, duration / output_interval, a scenario may ask for: every recorded
+// agent keeps 5 doubles per sample in memory and one CSV row per sample is written, so 1e7
+// samples are already ~400 MB per recorded agent.
+constexpr double kMaxOutputSamples = 1e7;
 
 int line_of(const toml::node& node) { return static_cast<int>(node.source().begin.line); }
 
@@ -68,7 +78,7 @@ class TableReader {
   double positive(std::string_view key, double fallback) const {
     const double v = number(key, fallback);
     if (v <= 0.0)
-      fail(*node_or_table(key), "'" + std::string(key) + "' must be > 0, got " + fmt(v));
+      fail(*node_or_table(key), "'" + std::string(key) + "' must be > 0, got " + num(v));
     return v;
   }
   std::optional<std::string> string(std::string_view key) const {
@@ -98,12 +108,6 @@ class TableReader {
   }
   int line(std::string_view key) const { return line_of(*node_or_table(key)); }
   int line() const { return line_of(table_); }
-
-  static std::string fmt(double v) {
-    char buf[32];
-    std::snprintf(buf, sizeof buf, "%.17g", v);
-    return buf;
-  }
 
  private:
   const toml::table& table_;
@@ -141,6 +145,79 @@ std::vector<const toml::table*> table_array(const toml::table& root, std::string
   return out;
 }
 
+// Why `id` cannot name an agent, or "" when it can. Ids become CSV fields and the column names
+// "V[id]" of timeseries.csv, and are quoted in one-line error messages: a comma would split a
+// field, and a control character (C0, DEL, or a C1 control encoded in UTF-8 as C2 80..C2 9F:
+// NUL, a newline, a CR, an escape sequence) would break the row, the line or the terminal.
+std::string bad_id(std::string_view id) {
+  if (id.empty()) return "empty agent id";
+  for (std::size_t k = 0; k < id.size(); ++k) {
+    const auto u = static_cast<unsigned char>(id[k]);
+    const bool c1 = u == 0xc2 && k + 1 < id.size() &&
+                    static_cast<unsigned char>(id[k + 1]) >= 0x80 &&
+                    static_cast<unsigned char>(id[k + 1]) <= 0x9f;
+    if (u < 0x20 || u == 0x7f || c1)
+      return "agent id '" + printable(id) + "' contains a control character";
+    if (u == ',') return "agent id '" + std::string(id) + "' must not contain a comma";
+  }
+  return "";
+}
+
+// The weight design forms w_ij = lambda v_i v_j / s_i with s_i = sum_{j in N_i} v_j^2 over at
+// most n - 1 in-neighbours, for the targets v = kappa, 1/droop_q and 1/inv_capacity
+// (weights.cc). Its squares and sums stay finite and normal when every target t satisfies
+// sqrt(DBL_MIN) <= t and n t^2 <= DBL_MAX; beyond that a weight comes out 0 or inf and the
+// error would name a link instead of the agent. The equilibrium voltage kappa * V^r must be a
+// normal number too.
+void check_agent_scale(const AgentSpec& a, std::size_t n, const std::string& file) {
+  const double hi = std::sqrt(DBL_MAX / static_cast<double>(n)), lo = std::sqrt(DBL_MIN);
+  const auto check = [&](double t, const std::string& what) {
+    if (!(t >= lo && t <= hi))
+      throw InputError(fmt::format("agent '{}': {} is outside [{:.6g}, {:.6g}], the range in "
+                                   "which the weight design of {} agents stays finite",
+                                   a.id, what, lo, hi, n),
+                       file, a.line);
+  };
+  const AgentParameters& p = a.parameters;
+  check(p.kappa, fmt::format("target kappa = {}", p.kappa));
+  check(1.0 / p.droop_q,
+        fmt::format("target 1/droop_q = {} (droop_q = {})", 1.0 / p.droop_q, p.droop_q));
+  check(1.0 / p.inv_capacity, fmt::format("target 1/inv_capacity = {} (inv_capacity = {})",
+                                          1.0 / p.inv_capacity, p.inv_capacity));
+  const double v = a.parameters.kappa * a.parameters.reference;
+  if (!std::isnormal(v))
+    throw InputError(
+        fmt::format("agent '{}': kappa * reference = {} is not a normal number", a.id, v), file,
+        a.line);
+}
+
+// The first line of an edge list whose source or target field (trimmed as the edge reader
+// trims) is `id`, 0 if none.
+int edge_line_naming(std::string_view text, std::string_view id) {
+  if (text.substr(0, 3) == "\xEF\xBB\xBF") text.remove_prefix(3);
+  int line = 0;
+  for (std::size_t pos = 0; pos < text.size();) {
+    std::size_t end = text.find('\n', pos);
+    if (end == std::string_view::npos) end = text.size();
+    std::string_view row = text.substr(pos, end - pos);
+    pos = end + 1;
+    ++line;
+    for (std::size_t start = 0;;) {
+      const std::size_t comma = row.find(',', start);
+      std::string_view field = row.substr(start, comma - start);
+      while (!field.empty() && (field.front() == ' ' || field.front() == '\t'))
+        field.remove_prefix(1);
+      while (!field.empty() &&
+             (field.back() == ' ' || field.back() == '\t' || field.back() == '\r'))
+        field.remove_suffix(1);
+      if (field == id) return line;
+      if (comma == std::string_view::npos) break;
+      start = comma + 1;
+    }
+  }
+  return 0;
+}
+
 constexpr std::string_view kAgentsHeader = "id,kappa,droop_q,inv_capacity,soc0,p0,q0,v0,leader";
 
 // Agents table for large fleets: CSV with header kAgentsHeader, one agent per line; `leader` is
@@ -159,6 +236,8 @@ std::vector<AgentSpec> parse_agents_csv(std::string_view text, const std::string
     pos = end + 1;
     ++line;
     if (!row.empty() && row.back() == '\r') row.remove_suffix(1);
+    if (header && line == 1 && row.substr(0, 3) == "\xEF\xBB\xBF")
+      row.remove_prefix(3);  // a UTF-8 BOM, as the other readers accept it
     if (row.empty()) continue;
     if (header) {
       if (row != kAgentsHeader)
@@ -193,7 +272,7 @@ std::vector<AgentSpec> parse_agents_csv(std::string_view text, const std::string
                          file, line);
       }
     }
-    if (fields[0].empty()) throw InputError("empty agent id", file, line);
+    if (const std::string why = bad_id(fields[0]); !why.empty()) throw InputError(why, file, line);
     if (!seen.insert(fields[0]).second)
       throw InputError("duplicate agent id '" + std::string(fields[0]) + "'", file, line);
     AgentSpec a;
@@ -201,9 +280,8 @@ std::vector<AgentSpec> parse_agents_csv(std::string_view text, const std::string
     a.line = line;
     auto positive = [&](double v, const char* what) {
       if (v <= 0.0)
-        throw InputError(
-            std::string(what) + " of agent '" + a.id + "' must be > 0, got " + TableReader::fmt(v),
-            file, line);
+        throw InputError(std::string(what) + " of agent '" + a.id + "' must be > 0, got " + num(v),
+                         file, line);
       return v;
     };
     a.parameters.kappa = positive(values[0], "kappa");
@@ -247,9 +325,11 @@ Scenario parse_scenario(std::string_view text, const std::string& file) {
     s.settling_tolerance = r.positive("settling_tolerance", s.settling_tolerance);
     if (s.output_interval > s.duration)
       r.fail(*r.node_or_table("output_interval"), "'output_interval' must not exceed 'duration'");
-    if (s.duration / s.output_interval > 1e7)
+    if (s.duration / s.output_interval > kMaxOutputSamples)
       r.fail(*r.node_or_table("output_interval"),
-             "more than 1e7 output samples; raise 'output_interval'");
+             fmt::format("duration / output_interval = {} exceeds {:g} output samples; raise "
+                         "'output_interval'",
+                         s.duration / s.output_interval, kMaxOutputSamples));
   }
   if (const auto* t = subtable(root, "grid", file)) {
     TableReader r(*t, "[grid]", file);
@@ -274,8 +354,8 @@ Scenario parse_scenario(std::string_view text, const std::string& file) {
   if (!agents_file && agents.empty()) throw InputError("no [[agent]] entries", file);
   std::set<std::string> seen;
   if (agents_file) {
-    s.agents =
-        parse_agents_csv(read_file(*agents_file), agents_file->string(), s.reference_voltage);
+    s.agents_file = agents_file->string();
+    s.agents = parse_agents_csv(read_file(*agents_file), s.agents_file, s.reference_voltage);
     for (const auto& a : s.agents) seen.insert(a.id);
   }
   for (const toml::table* t : agents) {
@@ -286,8 +366,7 @@ Scenario parse_scenario(std::string_view text, const std::string& file) {
     a.line = r.line();
     auto id = r.string("id");
     if (!id || id->empty()) r.fail("missing or empty 'id'");
-    if (id->find(',') != std::string::npos)
-      r.fail(*r.node_or_table("id"), "'id' must not contain a comma");
+    if (const std::string why = bad_id(*id); !why.empty()) r.fail(*r.node_or_table("id"), why);
     if (!seen.insert(*id).second)
       r.fail(*r.node_or_table("id"), "duplicate agent id '" + *id + "'");
     a.id = *id;
@@ -307,9 +386,14 @@ Scenario parse_scenario(std::string_view text, const std::string& file) {
     if (!a.leader && t->contains("pinning_gain") && b > 0.0)
       ra.fail(*ra.node_or_table("pinning_gain"), "'pinning_gain' > 0 needs 'leader = true'");
     a.parameters.pinning_gain = a.leader ? b : 0.0;
+    if (!a.leader && t->contains("reference"))
+      ra.fail(*ra.node_or_table("reference"),
+              "'reference' needs 'leader = true' (only leaders receive the voltage reference)");
     a.parameters.reference = ra.positive("reference", s.reference_voltage);
     s.agents.push_back(std::move(a));
   }
+  for (const AgentSpec& a : s.agents)
+    check_agent_scale(a, s.agents.size(), agents_file ? agents_file->string() : file);
   if (std::none_of(s.agents.begin(), s.agents.end(), [](const AgentSpec& a) { return a.leader; })) {
     throw InputError(
         "no leader: mark at least one [[agent]] with 'leader = true' (it receives the voltage "
@@ -336,12 +420,14 @@ Scenario parse_scenario(std::string_view text, const std::string& file) {
   if (edges_file) {
     // Read with the edge-list reader (its errors name the edge file's lines), then map its ids
     // onto the agents.
-    const Graph g = read_edge_csv(*edges_file);
+    const std::string edges_text = read_file(*edges_file);
+    const Graph g = parse_edge_csv(edges_text, edges_file->string());
     std::vector<NodeIndex> map(static_cast<std::size_t>(g.num_nodes()));
     for (NodeIndex i = 0; i < g.num_nodes(); ++i) {
       auto it = index.find(g.id(i));
       if (it == index.end())
-        throw InputError("unknown agent '" + g.id(i) + "' in the edge list", edges_file->string());
+        throw InputError("unknown agent '" + g.id(i) + "' (not in the agents)",
+                         edges_file->string(), edge_line_naming(edges_text, g.id(i)));
       map[static_cast<std::size_t>(i)] = it->second;
     }
     s.links.reserve(static_cast<std::size_t>(g.num_links()));
@@ -394,8 +480,7 @@ Scenario parse_scenario(std::string_view text, const std::string& file) {
     e.time = r.required_number("time");
     if (e.time < 0.0 || e.time > s.duration)
       r.fail(*r.node_or_table("time"),
-             "'time' must be in [0, duration = " + TableReader::fmt(s.duration) + "], got " +
-                 TableReader::fmt(e.time));
+             "'time' must be in [0, duration = " + num(s.duration) + "], got " + num(e.time));
     const std::string kind = r.string("kind").value_or("");
     if (kind == "load") {
       r.allow_only({"time", "kind", "agent", "dP", "dQ"});
@@ -430,10 +515,14 @@ Scenario parse_scenario(std::string_view text, const std::string& file) {
     if (const toml::node* node = t->get("record")) {
       const toml::array* arr = node->as_array();
       if (!arr) r.fail(*node, "'record' must be an array of agent ids");
+      std::set<std::string> recorded;
       for (const toml::node& item : *arr) {
         auto id = item.value_exact<std::string>();
         if (!id) r.fail(item, "'record' entries must be strings");
         if (!seen.contains(*id)) r.fail(item, "unknown agent '" + *id + "' in 'record'");
+        // A repeated id would give repeated columns in timeseries.csv.
+        if (!recorded.insert(*id).second)
+          r.fail(item, "agent '" + *id + "' is listed twice in 'record'");
         s.record.push_back(*id);
       }
     }
@@ -462,6 +551,28 @@ std::vector<double> initial_state(const Scenario& scenario, const ClosedLoopMode
   return pack_state(states);
 }
 
+namespace {
+
+// The agent an error message from the model names ("agent 'ID'..." or "... agent 'ID' ..."),
+// so that the error can carry that agent's FILE:LINE; nullptr when it names none.
+const AgentSpec* agent_named_in(const Scenario& scenario, std::string_view message) {
+  const std::size_t at = message.find("agent '");
+  if (at == std::string_view::npos) return nullptr;
+  const std::size_t begin = at + 7, end = message.find('\'', begin);
+  if (end == std::string_view::npos) return nullptr;
+  const std::string_view id = message.substr(begin, end - begin);
+  for (const AgentSpec& a : scenario.agents)
+    if (a.id == id) return &a;
+  return nullptr;
+}
+
+// Where the agents were read: the [graph] agents file, else the scenario file.
+const std::string& agents_file(const Scenario& scenario) {
+  return scenario.agents_file.empty() ? scenario.file : scenario.agents_file;
+}
+
+}  // namespace
+
 ClosedLoopModel scenario_model(const Scenario& scenario) {
   std::vector<AgentParameters> params;
   params.reserve(scenario.agents.size());
@@ -470,7 +581,9 @@ ClosedLoopModel scenario_model(const Scenario& scenario) {
     return build_closed_loop(scenario_graph(scenario), std::move(params), scenario.gains,
                              scenario.eigenvalue);
   } catch (const InputError& e) {
-    if (!e.file().empty()) throw;
+    if (!e.file().empty()) throw;  // already located (a link of the graph)
+    if (const AgentSpec* a = agent_named_in(scenario, e.what()))
+      throw InputError(e.what(), agents_file(scenario), a->line);
     throw InputError(e.what(), scenario.file);
   }
 }
@@ -481,7 +594,22 @@ SimulationOptions scenario_options(const Scenario& scenario, const ClosedLoopMod
   o.output_interval = scenario.output_interval;
   o.settling_tolerance = scenario.settling_tolerance;
   o.solver = scenario.solver;
-  for (const auto& e : scenario.events) o.events.push_back(e.event);
+  // Each event is checked on its own against the simulator's rules, so that an event the
+  // simulator would refuse is reported at its [[event]] line rather than at the file.
+  for (const auto& e : scenario.events) {
+    SimulationOptions one;
+    one.duration = o.duration;
+    one.output_interval = o.output_interval;
+    one.settling_tolerance = o.settling_tolerance;
+    one.solver = o.solver;
+    one.events = {e.event};
+    try {
+      one.validate(model.num_agents());
+    } catch (const InputError& err) {
+      throw InputError(std::string("[[event]]: ") + err.what(), scenario.file, e.line);
+    }
+    o.events.push_back(e.event);
+  }
   for (const auto& id : scenario.record) {
     const auto i = model.graph.find(id);
     if (!i) throw InputError("unknown agent '" + id + "' to record", scenario.file);

@@ -3,8 +3,11 @@
 #include "perron/scenario.hpp"
 
 #include <gtest/gtest.h>
+#include <unistd.h>
 
+#include <filesystem>
 #include <fstream>
+#include <limits>
 #include <sstream>
 
 #include "perron/atomic_file.hpp"
@@ -117,6 +120,182 @@ TEST(Scenario, DuplicateLinkNamesItsLine) {
     EXPECT_EQ(e.line(), 27);
     EXPECT_NE(std::string(e.what()).find("duplicate link a -> b"), std::string::npos) << e.what();
   }
+}
+
+}  // namespace
+}  // namespace perron
+
+namespace perron {
+namespace {
+
+namespace fs = std::filesystem;
+
+// A scenario with [graph] agents/edges files in a fresh directory.
+class ScenarioFiles : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    dir_ = fs::temp_directory_path() /
+           ("perron-scenario-" + std::to_string(::getpid()) + "-" +
+            ::testing::UnitTest::GetInstance()->current_test_info()->name());
+    fs::remove_all(dir_);
+    fs::create_directories(dir_);
+  }
+  void TearDown() override { fs::remove_all(dir_); }
+  std::string write(const std::string& name, const std::string& text) {
+    std::ofstream(dir_ / name, std::ios::binary) << text;
+    return (dir_ / name).string();
+  }
+  Scenario load(const std::string& agents, const std::string& edges) {
+    write("agents.csv", agents);
+    write("edges.csv", edges);
+    return load_scenario(
+        write("s.toml", "[graph]\nagents = \"agents.csv\"\nedges = \"edges.csv\"\n"));
+  }
+  fs::path dir_;
+};
+
+const std::string kHeader = "id,kappa,droop_q,inv_capacity,soc0,p0,q0,v0,leader\n";
+const std::string kRows = "a,1,0.5,0.5,0.5,0,0,1,1\nb,1,0.5,0.5,0.5,0,0,1,0\n";
+const std::string kEdges = "source,target\na,b\nb,a\n";
+
+// A message quoting an input must hold no raw control byte.
+void expect_printable(const std::string& text) {
+  for (const char c : text) {
+    const auto u = static_cast<unsigned char>(c);
+    EXPECT_FALSE(u < 0x20 || u == 0x7f) << "raw byte " << int(u) << " in: " << printable(text);
+  }
+}
+
+// Ids with a newline, a CR, NUL, ESC or a C1 control used to pass and then break the rows of
+// timeseries.csv; they are refused where they are read, at their line.
+TEST(Scenario, ControlCharactersInTomlIdsAreRefused) {
+  for (const char* id : {"a\\nb", "a\\rb", "a\\u0000b", "\\u001b[31m", "a\\u007f", "a\\u0085"}) {
+    std::string text = kMinimal;
+    text.replace(text.find("id = \"b\""), 8, std::string("id = \"") + id + "\"");
+    try {
+      parse_scenario(text, "ids.toml");
+      ADD_FAILURE() << "accepted id " << id;
+    } catch (const InputError& e) {
+      EXPECT_EQ(e.line(), 14) << e.what();
+      EXPECT_NE(std::string(e.what()).find("control character"), std::string::npos) << e.what();
+      expect_printable(e.what());
+    }
+  }
+  // Printable non-ASCII ids stay valid.
+  std::string text = kMinimal;
+  text.replace(text.find("id = \"b\""), 8, "id = \"bätterie-ü\"");
+  text.replace(text.find("to = \"b\""), 8, "to = \"bätterie-ü\"");
+  text.replace(text.find("from = \"b\""), 10, "from = \"bätterie-ü\"");
+  EXPECT_EQ(parse_scenario(text, "ok.toml").agents[1].id, "bätterie-ü");
+}
+
+TEST_F(ScenarioFiles, ControlCharactersInAgentsCsvIdsAreRefused) {
+  for (const std::string id :
+       {std::string("a\rb"), std::string("a\0b", 3), std::string("\x1b[2J")}) {
+    try {
+      load(kHeader + kRows + id + ",1,0.5,0.5,0.5,0,0,1,0\n", kEdges);
+      ADD_FAILURE() << "accepted id " << printable(id);
+    } catch (const InputError& e) {
+      EXPECT_EQ(e.file(), (dir_ / "agents.csv").string());
+      EXPECT_EQ(e.line(), 4) << e.what();
+      EXPECT_NE(std::string(e.what()).find("control character"), std::string::npos) << e.what();
+      expect_printable(e.what());
+    }
+  }
+}
+
+// The other readers accept a UTF-8 BOM; agents.csv used to refuse it ("header must be ...").
+TEST_F(ScenarioFiles, AgentsCsvAcceptsAUtf8Bom) {
+  const Scenario s = load("\xEF\xBB\xBF" + kHeader + kRows, kEdges);
+  ASSERT_EQ(s.agents.size(), 2u);
+  EXPECT_EQ(s.agents[0].id, "a");
+  EXPECT_EQ(s.agents[1].line, 3);
+}
+
+TEST_F(ScenarioFiles, UnknownAgentInEdgesFileNamesItsLine) {
+  try {
+    load(kHeader + kRows, "source,target\na,b\nb,a\n\nb, zz\n");
+    ADD_FAILURE();
+  } catch (const InputError& e) {
+    EXPECT_EQ(e.file(), (dir_ / "edges.csv").string());
+    EXPECT_EQ(e.line(), 5) << e.what();
+    EXPECT_NE(std::string(e.what()).find("unknown agent 'zz'"), std::string::npos) << e.what();
+  }
+}
+
+TEST(Scenario, ReferenceOnAFollowerIsRefused) {
+  expect_error(edit("kappa = 1.1", "kappa = 1.1\nreference = 1.02"), 18, "needs 'leader = true'");
+  // On a leader it is the leader's own reference.
+  EXPECT_EQ(parse_scenario(edit("leader = true", "leader = true\nreference = 1.02"), "ok.toml")
+                .agents[0]
+                .parameters.reference,
+            1.02);
+}
+
+// Finite but extreme values made the weight design produce 0 or inf and were blamed on "weight
+// of link ..." without a line; they are blamed on the agent, at its line.
+TEST(Scenario, ExtremeValuesAreBlamedOnTheAgentsLine) {
+  expect_error(edit("kappa = 1.1", "kappa = 1.1e154"), 13, "agent 'b': target kappa = 1.1e+154");
+  expect_error(edit("droop_q = 0.5", "droop_q = 1e-320"), 7, "agent 'a': target 1/droop_q = inf");
+  expect_error(edit("inv_capacity = 0.25", "inv_capacity = 1e155"), 13,
+               "agent 'b': target 1/inv_capacity = 1e-155");
+  // The bound is sqrt(DBL_MAX / n): for two agents 1e154 is inside and the model builds.
+  const Scenario s = parse_scenario(edit("kappa = 1.1", "kappa = 9e153"), "ok.toml");
+  EXPECT_NO_THROW(scenario_model(s));
+}
+
+TEST_F(ScenarioFiles, ExtremeValuesInAgentsCsvNameItsLine) {
+  try {
+    load(kHeader + kRows + "c,1,1e-320,0.5,0.5,0,0,1,0\n", "source,target\na,b\nb,c\nc,a\n");
+    ADD_FAILURE();
+  } catch (const InputError& e) {
+    EXPECT_EQ(e.file(), (dir_ / "agents.csv").string());
+    EXPECT_EQ(e.line(), 4) << e.what();
+    EXPECT_NE(std::string(e.what()).find("agent 'c'"), std::string::npos) << e.what();
+  }
+}
+
+// AgentSpec::line and EventSpec::line were written and never read: errors the model raises
+// for one agent or one event now carry its line.
+TEST(Scenario, ModelErrorsCarryTheAgentsAndTheEventsLine) {
+  Scenario s = parse_scenario(kMinimal, "mini.toml");
+  s.agents[1].parameters.kappa = -1.0;  // as a program building a Scenario might
+  try {
+    scenario_model(s);
+    ADD_FAILURE();
+  } catch (const InputError& e) {
+    EXPECT_EQ(e.file(), "mini.toml");
+    EXPECT_EQ(e.line(), 13) << e.what();
+    EXPECT_NE(std::string(e.what()).find("kappa"), std::string::npos) << e.what();
+  }
+  s = parse_scenario(std::string(kMinimal) +
+                         "\n[[event]]\ntime = 1.0\nkind = \"load\"\nagent = \"a\"\ndP = 0.1\n"
+                         "\n[[event]]\ntime = 2.0\nkind = \"load\"\nagent = \"b\"\ndQ = 0.1\n",
+                     "mini.toml");
+  const ClosedLoopModel model = scenario_model(s);
+  EXPECT_EQ(scenario_options(s, model).events.size(), 2u);
+  s.events[1].event.dQ = std::numeric_limits<double>::quiet_NaN();
+  try {
+    scenario_options(s, model);
+    ADD_FAILURE();
+  } catch (const InputError& e) {
+    EXPECT_EQ(e.file(), "mini.toml");
+    EXPECT_EQ(e.line(), 33) << e.what();
+    EXPECT_NE(std::string(e.what()).find("[[event]]"), std::string::npos) << e.what();
+  }
+}
+
+TEST(Scenario, RecordListingAnAgentTwiceIsRefused) {
+  expect_error(std::string(kMinimal) + "\n[output]\nrecord = [\"a\", \"b\",\n  \"a\"]\n", 29,
+               "listed twice");
+  EXPECT_EQ(
+      parse_scenario(std::string(kMinimal) + "\n[output]\nrecord = [\"b\", \"a\"]\n", "ok").record,
+      (std::vector<std::string>{"b", "a"}));
+}
+
+TEST(Scenario, SampleLimitNamesTheCount) {
+  expect_error(edit("output_interval = 0.5", "output_interval = 1e-7"), 5,
+               "duration / output_interval = 50000000 exceeds 1e+07");
 }
 
 }  // namespace

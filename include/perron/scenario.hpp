@@ -19,6 +19,8 @@ struct AgentSpec {
   AgentParameters parameters;  // pinning_gain already set from `leader`/`pinning_gain`
   bool leader = false;
   double soc0 = 0.5, p0 = 0.0, q0 = 0.0, v0 = 1.0;
+  // Line of the [[agent]] table or of the agents-file row (0: built in code). scenario_model
+  // attaches it to the errors the model raises for this agent.
   int line = 0;
 };
 
@@ -26,7 +28,7 @@ struct AgentSpec {
 struct EventSpec {
   Event event;
   std::optional<std::string> agent;  // load: required; reference: empty means every leader
-  int line = 0;
+  int line = 0;                      // of the [[event]] table; scenario_options reports with it
 };
 
 struct Scenario {
@@ -40,6 +42,7 @@ struct Scenario {
   std::vector<Link> links;
   std::vector<int> link_lines;  // lines of [[link]] entries (empty for an edges file)
   std::string links_file;       // the [graph] edges file, when links come from one
+  std::string agents_file;      // the [graph] agents file, when agents come from one
   ControlGains gains;
   std::optional<double> eigenvalue;  // default rho(Z)
   SolverOptions solver;
@@ -60,7 +63,9 @@ Graph scenario_graph(const Scenario& scenario);
 // Initial state of a scenario: Vn = v0 + KQ q0 (so that V(0) = v0), Q = q0, E = soc0, P = p0.
 std::vector<double> initial_state(const Scenario& scenario, const ClosedLoopModel& model);
 
-// The model and the simulation options a scenario describes.
+// The model and the simulation options a scenario describes. Errors the model raises for one
+// agent carry that agent's FILE:LINE (AgentSpec::line), errors for one event its [[event]]
+// line (EventSpec::line).
 ClosedLoopModel scenario_model(const Scenario& scenario);
 SimulationOptions scenario_options(const Scenario& scenario, const ClosedLoopModel& model);
 

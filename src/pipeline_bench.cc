@@ -19,6 +19,7 @@
 #include "perron/error.hpp"
 #include "perron/generators.hpp"
 #include "perron/perron_root.hpp"
+#include "perron/scenario.hpp"
 #include "perron/simulator.hpp"
 #include "perron/weights.hpp"
 
@@ -153,13 +154,7 @@ PipelineBenchReport run_pipeline_bench(const PipelineBenchOptions& options) {
   });
 
   if (options.duration > 0.0) {
-    ControlGains gains;
-    gains.k_voltage = 2.0;
-    gains.k_reactive = 2.0;
-    gains.k_power = 4.0;
-    gains.k_energy = 10.0;
-    gains.time_scale = 10.0;
-    gains.soc_reference = 1.0;
+    const ControlGains gains = fleet_gains();  // the paper's gains, as generated fleets use
     auto design = [&](std::vector<double> target, std::vector<double> weights) {
       WeightDesign d;
       d.target = std::move(target);

@@ -13,6 +13,7 @@
 
 #include "perron/atomic_file.hpp"
 #include "perron/error.hpp"
+#include "perron/generators.hpp"
 #include "perron/graph_io.hpp"
 
 namespace perron {
@@ -527,6 +528,166 @@ Scenario parse_scenario(std::string_view text, const std::string& file) {
       }
     }
   }
+  return s;
+}
+
+namespace {
+
+// A TOML float that reads back to the same double: fmt's shortest round-trip form, with ".0"
+// added where that form would read as a TOML integer ("60" -> "60.0"). Scenario values are
+// finite (the reader refuses others), so "inf"/"nan" never occur.
+std::string toml_number(double v) {
+  std::string text = num(v);
+  if (text.find_first_of(".eE") == std::string::npos) text += ".0";
+  return text;
+}
+
+// A TOML basic string: quotes and backslashes escaped, control characters as \uXXXX.
+std::string toml_string(std::string_view text) {
+  std::string out = "\"";
+  for (const char c : text) {
+    const auto u = static_cast<unsigned char>(c);
+    if (c == '"' || c == '\\') {
+      out += '\\';
+      out += c;
+    } else if (u < 0x20 || u == 0x7f) {
+      out += fmt::format("\\u{:04x}", u);
+    } else {
+      out += c;
+    }
+  }
+  return out + "\"";
+}
+
+void require_id(const std::string& id) {
+  if (const std::string why = bad_id(id); !why.empty()) throw InputError(why);
+}
+
+}  // namespace
+
+std::string scenario_toml(const Scenario& s, std::string_view agents_file,
+                          std::string_view edges_file, std::string_view comment) {
+  std::string out;
+  if (!comment.empty()) out += "# " + printable(comment) + "\n";
+  const auto key = [&out](std::string_view name, const std::string& value) {
+    out += fmt::format("{} = {}\n", name, value);
+  };
+  out += "[scenario]\n";
+  key("name", toml_string(s.name));
+  key("duration", toml_number(s.duration));
+  key("output_interval", toml_number(s.output_interval));
+  key("settling_tolerance", toml_number(s.settling_tolerance));
+  out += "\n[grid]\n";
+  key("reference_voltage", toml_number(s.reference_voltage));
+  out += "\n[graph]\n";
+  key("agents", toml_string(agents_file));
+  key("edges", toml_string(edges_file));
+  const ControlGains& g = s.gains;
+  out += "\n[control]\n";
+  key("k_voltage", toml_number(g.k_voltage));
+  key("k_reactive", toml_number(g.k_reactive));
+  key("k_power", toml_number(g.k_power));
+  key("k_energy", toml_number(g.k_energy));
+  key("time_scale", toml_number(g.time_scale));
+  key("soc_reference", toml_number(g.soc_reference));
+  if (s.eigenvalue) key("eigenvalue", toml_number(*s.eigenvalue));
+  out += "\n[solver]\n";
+  key("rtol", toml_number(s.solver.rtol));
+  key("atol", toml_number(s.solver.atol));
+  key("method", toml_string(s.solver.method));
+  key("max_steps", std::to_string(s.solver.max_steps));
+  if (s.solver.controller) key("controller", toml_string(*s.solver.controller));
+  if (s.solver.error_bias) key("error_bias", toml_number(*s.solver.error_bias));
+  for (const EventSpec& e : s.events) {
+    out += "\n[[event]]\n";
+    key("time", toml_number(e.event.time));
+    const bool load = e.event.kind == EventKind::kLoad;
+    key("kind", toml_string(load ? "load" : "reference"));
+    if (e.event.agent >= 0) {
+      const std::string& id = s.agents.at(static_cast<std::size_t>(e.event.agent)).id;
+      require_id(id);
+      key("agent", toml_string(id));
+    }
+    if (load) {
+      key("dP", toml_number(e.event.dP));
+      key("dQ", toml_number(e.event.dQ));
+    } else {
+      key("value", toml_number(e.event.value));
+    }
+  }
+  if (!s.record.empty()) {
+    std::string list;
+    for (const std::string& id : s.record) {
+      require_id(id);
+      list += (list.empty() ? "" : ", ") + toml_string(id);
+    }
+    out += "\n[output]\n";
+    key("record", "[" + list + "]");
+  }
+  return out;
+}
+
+std::string agents_csv(const std::vector<AgentSpec>& agents, double reference_voltage) {
+  std::string out = std::string(kAgentsHeader) + "\n";
+  out.reserve(agents.size() * 80);
+  for (const AgentSpec& a : agents) {
+    require_id(a.id);
+    const AgentParameters& p = a.parameters;
+    if (p.pinning_gain != (a.leader ? 1.0 : 0.0) || (a.leader && p.reference != reference_voltage))
+      throw InputError("agent '" + a.id +
+                       "': the agents file pins a leader with gain 1 to the grid reference; "
+                       "give this agent as an [[agent]] table");
+    out += fmt::format("{},{},{},{},{},{},{},{},{}\n", a.id, p.kappa, p.droop_q, p.inv_capacity,
+                       a.soc0, a.p0, a.q0, a.v0, a.leader ? 1 : 0);
+  }
+  return out;
+}
+
+ControlGains fleet_gains() {
+  ControlGains g;
+  g.k_voltage = 2.0;
+  g.k_reactive = 2.0;
+  g.k_power = 4.0;
+  g.k_energy = 10.0;
+  g.time_scale = 10.0;
+  g.soc_reference = 1.0;
+  return g;
+}
+
+Scenario generated_fleet(const Graph& graph, const std::vector<double>& capacity,
+                         std::uint64_t seed, double duration, std::string name) {
+  const auto n = static_cast<std::size_t>(graph.num_nodes());
+  if (capacity.size() != n)
+    throw InputError(fmt::format("fleet: {} capacities for {} agents", capacity.size(), n));
+  Scenario s;
+  s.name = std::move(name);
+  s.duration = duration;
+  s.output_interval = duration / 100.0;
+  // generate_capacities draws from [0.5, 2]; (x - 0.5) / 1.5 maps it onto [0, 1].
+  const auto kappa_draw = generate_capacities(graph.num_nodes(), seed + 1);
+  const auto soc_draw = generate_capacities(graph.num_nodes(), seed + 2);
+  s.agents.resize(n);
+  for (std::size_t i = 0; i < n; ++i) {
+    AgentSpec& a = s.agents[i];
+    a.id = graph.id(static_cast<NodeIndex>(i));
+    const double u_kappa = (kappa_draw[i] - 0.5) / 1.5, u_soc = (soc_draw[i] - 0.5) / 1.5;
+    a.parameters.kappa = 0.95 + 0.1 * u_kappa;
+    a.parameters.droop_q = 1.0 / capacity[i];
+    a.parameters.inv_capacity = 1.0 / capacity[i];
+    a.leader = i % 50 == 0;
+    a.parameters.pinning_gain = a.leader ? 1.0 : 0.0;
+    a.parameters.reference = s.reference_voltage;
+    a.soc0 = 0.5 + 0.4 * u_soc;
+    a.p0 = 0.02;
+    a.q0 = 0.05;
+    a.v0 = 1.0;
+  }
+  s.links = graph.links();
+  s.gains = fleet_gains();
+  s.solver.rtol = 1e-6;
+  s.solver.atol = 1e-9;
+  s.solver.method = "dormand-prince-7-4-5";
+  s.record = {graph.id(0)};
   return s;
 }
 

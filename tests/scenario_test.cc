@@ -8,10 +8,14 @@
 #include <filesystem>
 #include <fstream>
 #include <limits>
+#include <set>
 #include <sstream>
 
 #include "perron/atomic_file.hpp"
 #include "perron/error.hpp"
+#include "perron/generators.hpp"
+#include "perron/graph_io.hpp"
+#include "test_support.hpp"
 
 namespace perron {
 namespace {
@@ -296,6 +300,157 @@ TEST(Scenario, RecordListingAnAgentTwiceIsRefused) {
 TEST(Scenario, SampleLimitNamesTheCount) {
   expect_error(edit("output_interval = 0.5", "output_interval = 1e-7"), 5,
                "duration / output_interval = 50000000 exceeds 1e+07");
+}
+
+}  // namespace
+}  // namespace perron
+
+namespace perron {
+namespace {
+
+// Field-by-field equality of two scenarios (links compared by the ids they join, since an
+// edge list read back orders agents by first appearance).
+void expect_same_scenario(const Scenario& a, const Scenario& b) {
+  EXPECT_EQ(a.name, b.name);
+  EXPECT_EQ(a.duration, b.duration);
+  EXPECT_EQ(a.output_interval, b.output_interval);
+  EXPECT_EQ(a.settling_tolerance, b.settling_tolerance);
+  EXPECT_EQ(a.reference_voltage, b.reference_voltage);
+  ASSERT_EQ(a.agents.size(), b.agents.size());
+  for (std::size_t i = 0; i < a.agents.size(); ++i) {
+    const AgentSpec &x = a.agents[i], &y = b.agents[i];
+    EXPECT_EQ(x.id, y.id);
+    EXPECT_EQ(x.leader, y.leader) << x.id;
+    EXPECT_EQ(x.parameters.kappa, y.parameters.kappa) << x.id;
+    EXPECT_EQ(x.parameters.droop_q, y.parameters.droop_q) << x.id;
+    EXPECT_EQ(x.parameters.inv_capacity, y.parameters.inv_capacity) << x.id;
+    EXPECT_EQ(x.parameters.pinning_gain, y.parameters.pinning_gain) << x.id;
+    EXPECT_EQ(x.parameters.reference, y.parameters.reference) << x.id;
+    EXPECT_EQ(x.soc0, y.soc0) << x.id;
+    EXPECT_EQ(x.p0, y.p0) << x.id;
+    EXPECT_EQ(x.q0, y.q0) << x.id;
+    EXPECT_EQ(x.v0, y.v0) << x.id;
+  }
+  const auto joined = [](const Scenario& s) {
+    std::set<std::pair<std::string, std::string>> out;
+    for (const Link& l : s.links)
+      out.insert({s.agents[static_cast<std::size_t>(l.source)].id,
+                  s.agents[static_cast<std::size_t>(l.target)].id});
+    return out;
+  };
+  EXPECT_EQ(joined(a), joined(b));
+  EXPECT_EQ(a.links.size(), b.links.size());
+  const ControlGains &g = a.gains, &h = b.gains;
+  EXPECT_EQ(g.k_voltage, h.k_voltage);
+  EXPECT_EQ(g.k_reactive, h.k_reactive);
+  EXPECT_EQ(g.k_power, h.k_power);
+  EXPECT_EQ(g.k_energy, h.k_energy);
+  EXPECT_EQ(g.time_scale, h.time_scale);
+  EXPECT_EQ(g.soc_reference, h.soc_reference);
+  EXPECT_EQ(a.eigenvalue, b.eigenvalue);
+  EXPECT_EQ(a.solver.rtol, b.solver.rtol);
+  EXPECT_EQ(a.solver.atol, b.solver.atol);
+  EXPECT_EQ(a.solver.method, b.solver.method);
+  EXPECT_EQ(a.solver.max_steps, b.solver.max_steps);
+  EXPECT_EQ(a.solver.controller, b.solver.controller);
+  EXPECT_EQ(a.solver.error_bias, b.solver.error_bias);
+  ASSERT_EQ(a.events.size(), b.events.size());
+  for (std::size_t k = 0; k < a.events.size(); ++k) {
+    const Event &e = a.events[k].event, &f = b.events[k].event;
+    EXPECT_EQ(e.time, f.time) << k;
+    EXPECT_EQ(e.kind, f.kind) << k;
+    EXPECT_EQ(e.agent, f.agent) << k;
+    EXPECT_EQ(e.dP, f.dP) << k;
+    EXPECT_EQ(e.dQ, f.dQ) << k;
+    EXPECT_EQ(e.value, f.value) << k;
+  }
+  EXPECT_EQ(a.record, b.record);
+}
+
+// Writes the scenario's three files into `dir` and reads them back.
+Scenario write_and_load(const Scenario& s, const fs::path& dir, const std::string& comment) {
+  fs::create_directories(dir);
+  write_edge_csv(dir / "edges.csv", scenario_graph(s));
+  write_file_atomic(dir / "agents.csv", agents_csv(s.agents, s.reference_voltage));
+  write_file_atomic(dir / "scenario.toml", scenario_toml(s, "agents.csv", "edges.csv", comment));
+  return load_scenario(dir / "scenario.toml");
+}
+
+TEST_F(ScenarioFiles, ScenarioTomlReadsBackToTheSameValues) {
+  // Every optional field set, values that have no short decimal form, a name that needs
+  // escaping, both event kinds (one reference event for every leader).
+  Scenario s = parse_scenario(paper_case_toml(), "paper_case.toml");
+  s.name = "a \"quoted\" \\ name\nwith a newline";
+  s.duration = 81.3;
+  s.output_interval = 0.1;
+  s.settling_tolerance = 1.0 / 3.0;
+  s.gains.soc_reference = 0.7;
+  s.gains.time_scale = 1e-3 / 7.0;
+  s.eigenvalue = 2.0 / 3.0;
+  s.solver.controller = "pi";
+  s.solver.error_bias = 1.5;
+  s.solver.max_steps = 12345;
+  EventSpec all;
+  all.event.time = 0.3;
+  all.event.kind = EventKind::kReference;
+  all.event.value = 1.0 + 1e-15;
+  s.events.insert(s.events.begin(), all);
+  s.record = {"B3", "B1"};
+  for (AgentSpec& a : s.agents) a.soc0 = std::nextafter(a.soc0, 2.0);
+  const Scenario back = write_and_load(s, dir_, "a comment\nwith a newline");
+  expect_same_scenario(s, back);
+  // The comment stays one line.
+  const std::string text = read_file(dir_ / "scenario.toml");
+  EXPECT_EQ(text.rfind("# a comment\\x0awith a newline\n[scenario]\n", 0), 0u) << text;
+  // Deterministic bytes.
+  EXPECT_EQ(text, scenario_toml(s, "agents.csv", "edges.csv", "a comment\nwith a newline"));
+}
+
+TEST(Scenario, AgentsCsvRefusesWhatItCannotExpress) {
+  Scenario s = parse_scenario(kMinimal, "mini.toml");
+  EXPECT_NO_THROW(agents_csv(s.agents, s.reference_voltage));
+  s.agents[0].parameters.pinning_gain = 2.0;
+  testing::expect_input_error([&] { agents_csv(s.agents, s.reference_voltage); });
+  s.agents[0].parameters.pinning_gain = 1.0;
+  s.agents[1].id = "b\nc";
+  testing::expect_input_error([&] { agents_csv(s.agents, s.reference_voltage); });
+}
+
+// The generated fleet (what `perron generate --scenario` writes) reads back to the same values.
+TEST_F(ScenarioFiles, GeneratedFleetReadsBackToTheSameValues) {
+  GeneratorOptions opt;
+  opt.family = GraphFamily::kSmallWorld;
+  opt.nodes = 120;
+  opt.degree = 4;
+  opt.seed = 11;
+  const Graph graph = generate_graph(opt);
+  const Scenario fleet =
+      generated_fleet(graph, generate_capacities(graph.num_nodes(), 11), 11, 30.0, "sw-120");
+  EXPECT_EQ(fleet.agents.size(), 120u);
+  EXPECT_EQ(std::count_if(fleet.agents.begin(), fleet.agents.end(),
+                          [](const AgentSpec& a) { return a.leader; }),
+            3);  // agents 0, 50, 100
+  EXPECT_EQ(fleet.output_interval, 0.3);
+  for (const AgentSpec& a : fleet.agents) {
+    EXPECT_GE(a.parameters.kappa, 0.95);
+    EXPECT_LE(a.parameters.kappa, 1.05);
+    EXPECT_GE(a.soc0, 0.5);
+    EXPECT_LE(a.soc0, 0.9);
+    EXPECT_EQ(a.parameters.droop_q, a.parameters.inv_capacity);
+  }
+  expect_same_scenario(fleet, write_and_load(fleet, dir_, "generated"));
+}
+
+// The gains have one home: the paper's file, generated fleets and the bench agree with it.
+TEST(Scenario, PaperCaseCarriesTheFleetGains) {
+  const ControlGains g = parse_scenario(paper_case_toml(), "paper_case.toml").gains,
+                     f = fleet_gains();
+  EXPECT_EQ(g.k_voltage, f.k_voltage);
+  EXPECT_EQ(g.k_reactive, f.k_reactive);
+  EXPECT_EQ(g.k_power, f.k_power);
+  EXPECT_EQ(g.k_energy, f.k_energy);
+  EXPECT_EQ(g.time_scale, f.time_scale);
+  EXPECT_EQ(g.soc_reference, f.soc_reference);
 }
 
 }  // namespace

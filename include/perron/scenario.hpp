@@ -1,6 +1,7 @@
 #pragma once
 // Scenario files (TOML) map one to one onto these structs; see README "Scenario format" for
 // every field. Parsing validates everything and throws InputError with FILE:LINE.
+#include <cstdint>
 #include <filesystem>
 #include <optional>
 #include <string>
@@ -52,6 +53,36 @@ struct Scenario {
 
 Scenario parse_scenario(std::string_view toml_text, const std::string& file_name);
 Scenario load_scenario(const std::filesystem::path& path);
+
+// Text of a scenario that parse_scenario reads back to the same values, field by field:
+// [scenario], [grid], [control], [solver], [output] and every [[event]], with the agents in
+// `agents_file` and the links in `edges_file` ([graph], paths relative to the scenario file;
+// write them with agents_csv and write_edge_csv). Numbers are written in the shortest form
+// that reads back to the same double. `comment`, if given, becomes the first line ("# ...").
+// Throws InputError for an id the readers would refuse.
+std::string scenario_toml(const Scenario& scenario, std::string_view agents_file,
+                          std::string_view edges_file, std::string_view comment = {});
+
+// The [graph] agents file (header id,kappa,droop_q,inv_capacity,soc0,p0,q0,v0,leader) for
+// `agents`, read back unchanged by the scenario reader. The format has no pinning-gain or
+// reference column: a leader is pinned with gain 1 to `reference_voltage`. Throws InputError
+// for an agent it cannot express (another gain or reference, an id the reader would refuse).
+std::string agents_csv(const std::vector<AgentSpec>& agents, double reference_voltage);
+
+// The gains of the paper's case study (examples/paper_case.toml; a test checks that the file
+// carries the same): kV = kQ = 2, kP = 4, kE = 10, T = 10 s, E0 = 1. Generated fleets
+// (`perron generate --scenario`) and the pipeline benchmark use them, so that their runs are
+// the paper's controller on a larger graph.
+ControlGains fleet_gains();
+
+// The fleet `perron generate --scenario` writes for `graph` and its generated `capacity`
+// (generate_capacities(n, seed)): agent i has KQ = KP = 1/capacity_i, kappa_i in
+// [0.95, 1.05] and soc0 in [0.5, 0.9] drawn from seed + 1 and seed + 2, p0 = 0.02,
+// q0 = 0.05, v0 = 1; every 50th agent is a leader (pinning one agent of a large fleet gives a
+// voltage decay rate that falls with n). Gains fleet_gains(), horizon `duration` sampled 100
+// times, rtol 1e-6, atol 1e-9, the traces of the first agent recorded.
+Scenario generated_fleet(const Graph& graph, const std::vector<double>& capacity,
+                         std::uint64_t seed, double duration, std::string name);
 
 // The paper's 4-BESS case study (the same text as examples/paper_case.toml), built into the
 // binary so that `perron simulate` runs it with no arguments.

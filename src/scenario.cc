@@ -172,19 +172,20 @@ std::string bad_id(std::string_view id) {
 // normal number too.
 void check_agent_scale(const AgentSpec& a, std::size_t n, const std::string& file) {
   const double hi = std::sqrt(DBL_MAX / static_cast<double>(n)), lo = std::sqrt(DBL_MIN);
-  const auto check = [&](double t, const std::string& what) {
-    if (!(t >= lo && t <= hi))
-      throw InputError(fmt::format("agent '{}': {} is outside [{:.6g}, {:.6g}], the range in "
-                                   "which the weight design of {} agents stays finite",
-                                   a.id, what, lo, hi, n),
-                       file, a.line);
+  // The message is built only on failure (10^6 agents are checked in a few ms).
+  const auto check = [&](double t, const char* what, const char* given, double given_value) {
+    if (t >= lo && t <= hi) return;
+    std::string quantity = fmt::format("target {} = {}", what, t);
+    if (given) quantity += fmt::format(" ({} = {})", given, given_value);
+    throw InputError(fmt::format("agent '{}': {} is outside [{:.6g}, {:.6g}], the range in which "
+                                 "the weight design of {} agents stays finite",
+                                 a.id, quantity, lo, hi, n),
+                     file, a.line);
   };
   const AgentParameters& p = a.parameters;
-  check(p.kappa, fmt::format("target kappa = {}", p.kappa));
-  check(1.0 / p.droop_q,
-        fmt::format("target 1/droop_q = {} (droop_q = {})", 1.0 / p.droop_q, p.droop_q));
-  check(1.0 / p.inv_capacity, fmt::format("target 1/inv_capacity = {} (inv_capacity = {})",
-                                          1.0 / p.inv_capacity, p.inv_capacity));
+  check(p.kappa, "kappa", nullptr, 0.0);
+  check(1.0 / p.droop_q, "1/droop_q", "droop_q", p.droop_q);
+  check(1.0 / p.inv_capacity, "1/inv_capacity", "inv_capacity", p.inv_capacity);
   const double v = a.parameters.kappa * a.parameters.reference;
   if (!std::isnormal(v))
     throw InputError(
@@ -755,14 +756,16 @@ SimulationOptions scenario_options(const Scenario& scenario, const ClosedLoopMod
   o.output_interval = scenario.output_interval;
   o.settling_tolerance = scenario.settling_tolerance;
   o.solver = scenario.solver;
-  // Each event is checked on its own against the simulator's rules, so that an event the
-  // simulator would refuse is reported at its [[event]] line rather than at the file.
+  // The simulator's rules are checked first without events (an error is the file's), then for
+  // each event on its own, so that an event the simulator would refuse is reported at its
+  // [[event]] line.
+  try {
+    o.validate(model.num_agents());
+  } catch (const InputError& err) {
+    throw InputError(err.what(), scenario.file);
+  }
+  SimulationOptions one = o;
   for (const auto& e : scenario.events) {
-    SimulationOptions one;
-    one.duration = o.duration;
-    one.output_interval = o.output_interval;
-    one.settling_tolerance = o.settling_tolerance;
-    one.solver = o.solver;
     one.events = {e.event};
     try {
       one.validate(model.num_agents());

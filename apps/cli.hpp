@@ -23,7 +23,9 @@ void write_stdout(const std::string& text);
 
 // A subcommand: registers its options on `app` and returns the function that runs it (called
 // only when the subcommand was given). The runner returns the exit code; InputError and other
-// exceptions are mapped by main.
+// exceptions are mapped by main. main also checks the raw text of every numeric option (by
+// the type CLI11 infers: floats finite, normal and non-empty; integers decimal and in range),
+// so a subcommand validates only its own constraints (> 0, >= 1, ...).
 using Runner = std::function<int()>;
 Runner add_simulate(CLI::App& app);
 Runner add_weights(CLI::App& app);

@@ -494,3 +494,38 @@ TEST_F(Cli, GeneratedScenarioIsTheLibrarysFleet) {
 }
 
 }  // namespace
+
+namespace {
+
+// The README's contract for a row at an event time: it holds the state just after the event.
+// The paper case's load step at t = 20 s adds dQ = 0.06 to Q[B1] (and lowers V[B1] by
+// droop_q dQ = 0.054, Vn being continuous); in one output interval (0.02 s) the secondary
+// loop moves Q[B1] by ~1e-3, so the jump is in the row at t = 20 and not before it.
+TEST_F(Cli, RowAtAnEventTimeHoldsTheStateAfterTheEvent) {
+  const CliRun r = perron("simulate --no-plots --quiet --record B1 --out " + (dir_ / "o").string());
+  ASSERT_EQ(r.code, 0) << r.err;
+  std::istringstream csv(perron::read_file(dir_ / "o" / "timeseries.csv"));
+  std::string line;
+  std::getline(csv, line);
+  ASSERT_EQ(line, "time,V[B1],Q[B1],Vn[B1],E[B1],P[B1]");
+  std::vector<std::vector<double>> rows;
+  while (std::getline(csv, line)) {
+    std::vector<double> row;
+    std::istringstream fields(line);
+    for (std::string f; std::getline(fields, f, ',');) row.push_back(std::stod(f));
+    rows.push_back(row);
+  }
+  std::size_t at = 0;
+  while (at < rows.size() && std::abs(rows[at][0] - 20.0) > 1e-9) ++at;
+  ASSERT_LT(at, rows.size());
+  ASSERT_GE(at, 2u);
+  const auto& before = rows[at - 1];
+  const auto& event = rows[at];
+  const auto& earlier = rows[at - 2];
+  EXPECT_NEAR(event[2] - before[2], 0.06, 5e-3);         // Q jumps at the event row
+  EXPECT_NEAR(event[1] - before[1], -0.9 * 0.06, 5e-3);  // V = Vn - KQ Q jumps with it
+  EXPECT_NEAR(event[3], before[3], 1e-3);                // Vn is continuous
+  EXPECT_LT(std::abs(before[2] - earlier[2]), 5e-3);     // no jump one row earlier
+}
+
+}  // namespace

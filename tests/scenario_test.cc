@@ -455,3 +455,30 @@ TEST(Scenario, PaperCaseCarriesTheFleetGains) {
 
 }  // namespace
 }  // namespace perron
+
+namespace perron {
+namespace {
+
+// Defaults the README states: a leader with its own `reference` still starts at v0, whose
+// default is [grid] reference_voltage (not the leader's reference), with V(0) = v0 exactly
+// through Vn(0) = v0 + droop_q q0; dP and dQ of a load event default to 0.
+TEST(Scenario, DocumentedDefaultsOfV0AndLoadSteps) {
+  std::string text = edit("leader = true", "leader = true\nreference = 1.03\nq0 = 0.2");
+  text = "[grid]\nreference_voltage = 0.99\n" + text +
+         "\n[[event]]\ntime = 1.0\nkind = \"load\"\nagent = \"b\"\n";
+  const Scenario s = parse_scenario(text, "d.toml");
+  EXPECT_EQ(s.agents[0].parameters.reference, 1.03);
+  EXPECT_EQ(s.agents[0].v0, 0.99);
+  EXPECT_EQ(s.agents[1].v0, 0.99);
+  const ClosedLoopModel model = scenario_model(s);
+  const std::vector<double> x0 = initial_state(s, model);
+  const std::size_t n = 2;
+  for (std::size_t i = 0; i < n; ++i)  // V = Vn - KQ Q at t = 0
+    EXPECT_DOUBLE_EQ(x0[i] - s.agents[i].parameters.droop_q * x0[n + i], 0.99);
+  ASSERT_EQ(s.events.size(), 1u);
+  EXPECT_EQ(s.events[0].event.dP, 0.0);
+  EXPECT_EQ(s.events[0].event.dQ, 0.0);
+}
+
+}  // namespace
+}  // namespace perron

@@ -10,6 +10,8 @@
 #include <string>
 
 #include "perron/atomic_file.hpp"
+#include "perron/generators.hpp"
+#include "perron/scenario.hpp"
 
 namespace {
 
@@ -374,6 +376,156 @@ TEST_F(Cli, BenchPrintsTheContractKeys) {
   EXPECT_EQ(j["simulated_time_s"].get<double>(), 1.0);
   EXPECT_GE(j["rhs_evaluations"].get<long>(), j["steps"].get<long>());
   expect_input_error(perron("bench --nodes 10 --degree 20"), "", "degree");
+  // Arguments that used to hang the command are refused at once, naming the bound.
+  expect_input_error(perron("bench --nodes 20 --duration 1e12"), "", "duration must be in [0, ");
+  expect_input_error(perron("bench --nodes 20 --error-bias 1e300"), "", "error_bias must be <= ");
+  expect_input_error(perron("bench --nodes 20 --repetitions 2147483647"), "",
+                     "repetitions must be in [1, ");
+}
+
+}  // namespace
+
+namespace {
+
+// Every numeric option of every command refuses what CLI11 would silently convert: nan, inf,
+// out-of-range and subnormal numbers, and an empty value (CLI11 turns '' into 0 or the
+// default). Refused input writes nothing.
+TEST_F(Cli, NumericOptionsRefuseNonFiniteAndEmptyValues) {
+  const std::string g = file("edges.csv", kEdges), t = file("target.csv", kTarget);
+  const std::string out = (dir_ / "gen").string();
+  for (const char* bad : {"nan", "inf", "-inf", "1e400", "''"}) {
+    expect_input_error(
+        perron("generate --scenario --nodes 10 --duration " + std::string(bad) + " --out " + out),
+        "--duration: ");
+    EXPECT_FALSE(fs::exists(out)) << bad;
+  }
+  expect_input_error(perron("weights --graph " + g + " --target " + t + " --eigenvalue ''"),
+                     "--eigenvalue: ", "empty value");
+  expect_input_error(perron("weights --graph " + g + " --target " + t + " --eigenvalue 1e-310"),
+                     "--eigenvalue: ", "normal double range");
+  expect_input_error(perron("analyze --graph " + g + " --target " + t + " --kP nan"),
+                     "--kP: ", "finite");
+  expect_input_error(perron("bench --nodes 20 --error-bias inf"), "--error-bias: ", "finite");
+  expect_input_error(perron("bench --nodes ''"), "--nodes: ", "empty value");
+  expect_input_error(perron("simulate --no-plots --record-every ''"),
+                     "--record-every: ", "empty value");
+  // Ordinary values still pass.
+  ASSERT_EQ(perron("weights --graph " + g + " --target " + t + " --eigenvalue 2.5").code, 0);
+}
+
+// CLI11 reads integers with strtoull base 0: "-1" wrapped to 2^64 - 1, "2^64" saturated to it
+// and "010" was octal 8.
+TEST_F(Cli, IntegerOptionsRefuseOutOfRangeAndNonDecimal) {
+  const std::string out = (dir_ / "gen").string();
+  for (const char* bad : {"-1", "18446744073709551616", "010", "0x10"}) {
+    expect_input_error(perron("generate --nodes 10 --seed " + std::string(bad) + " --out " + out),
+                       "--seed: ", bad);
+    expect_input_error(perron("bench --nodes 20 --seed " + std::string(bad)), "--seed: ", bad);
+  }
+  EXPECT_FALSE(fs::exists(out));
+  const CliRun max = perron("generate --nodes 10 --seed 18446744073709551615 --out " + out);
+  ASSERT_EQ(max.code, 0) << max.err;
+  const CliRun other = perron("generate --nodes 10 --seed 18446744073709551614 --out " + out + "2");
+  ASSERT_EQ(other.code, 0) << other.err;
+  EXPECT_NE(perron::read_file(out + "/edges.csv"), perron::read_file(out + "2/edges.csv"));
+}
+
+TEST_F(Cli, UnknownSubcommandIsNamed) {
+  expect_input_error(perron("simulat --no-plots"), "unknown subcommand 'simulat'", "simulate");
+  expect_input_error(perron(""), "", "subcommand");
+}
+
+TEST_F(Cli, RecordEveryZeroAndRepeatedRecordIdsAreRefused) {
+  const std::string out = (dir_ / "out").string();
+  expect_input_error(perron("simulate --no-plots --record-every 0 --out " + out),
+                     "--record-every: ", ">= 1");
+  expect_input_error(perron("simulate --no-plots --record B1,B2,B1 --out " + out), "",
+                     "'B1' twice");
+  EXPECT_FALSE(fs::exists(out));
+}
+
+// An id with control bytes (here ESC and a CR) is quoted as \xNN in the one error line.
+TEST_F(Cli, ErrorLinesNeverEchoControlBytes) {
+  const CliRun r = perron("simulate --no-plots --record \"$(printf 'B\\033[31m\\rX')\" --out " +
+                          (dir_ / "out").string());
+  expect_input_error(r, "", "unknown agent 'B\\x1b[31m\\x0dX'");
+  EXPECT_EQ(r.err.find('\x1b'), std::string::npos);
+  EXPECT_EQ(r.err.find('\r'), std::string::npos);
+}
+
+}  // namespace
+
+namespace {
+
+// generate --scenario writes the library's fleet (generated_fleet, agents_csv, scenario_toml)
+// instead of format strings of its own; it reads back with the paper's gains.
+TEST_F(Cli, GeneratedScenarioIsTheLibrarysFleet) {
+  const fs::path d = dir_ / "fleet";
+  const CliRun r = perron(
+      "generate --family small-world --nodes 120 --degree 4 --seed 11 --duration 30 --scenario "
+      "--out " +
+      d.string());
+  ASSERT_EQ(r.code, 0) << r.err;
+  perron::GeneratorOptions opt;
+  opt.family = perron::GraphFamily::kSmallWorld;
+  opt.nodes = 120;
+  opt.degree = 4;
+  opt.seed = 11;
+  const perron::Graph graph = perron::generate_graph(opt);
+  const perron::Scenario fleet = perron::generated_fleet(
+      graph, perron::generate_capacities(120, 11), 11, 30.0, "small-world-120");
+  EXPECT_EQ(perron::read_file(d / "agents.csv"),
+            perron::agents_csv(fleet.agents, fleet.reference_voltage));
+  const std::string toml = perron::read_file(d / "scenario.toml");
+  const std::string expected = perron::scenario_toml(fleet, "agents.csv", "edges.csv");
+  ASSERT_EQ(toml.rfind("# Generated by: perron generate --family small-world", 0), 0u) << toml;
+  EXPECT_EQ(toml.substr(toml.find('\n') + 1), expected);
+  const perron::Scenario back = perron::load_scenario(d / "scenario.toml");
+  EXPECT_EQ(back.gains.k_power, perron::fleet_gains().k_power);
+  EXPECT_EQ(back.gains.k_energy, perron::fleet_gains().k_energy);
+  EXPECT_EQ(back.duration, 30.0);
+  EXPECT_EQ(back.output_interval, 0.3);
+  EXPECT_EQ(back.record, std::vector<std::string>{"0"});
+  // A horizon the scenario reader would refuse is refused before anything is written.
+  expect_input_error(
+      perron("generate --nodes 10 --duration 0 --scenario --out " + (dir_ / "zero").string()),
+      "--duration must be > 0");
+  EXPECT_FALSE(fs::exists(dir_ / "zero"));
+}
+
+}  // namespace
+
+namespace {
+
+// The README's contract for a row at an event time: it holds the state just after the event.
+// The paper case's load step at t = 20 s adds dQ = 0.06 to Q[B1] (and lowers V[B1] by
+// droop_q dQ = 0.054, Vn being continuous); in one output interval (0.02 s) the secondary
+// loop moves Q[B1] by ~1e-3, so the jump is in the row at t = 20 and not before it.
+TEST_F(Cli, RowAtAnEventTimeHoldsTheStateAfterTheEvent) {
+  const CliRun r = perron("simulate --no-plots --quiet --record B1 --out " + (dir_ / "o").string());
+  ASSERT_EQ(r.code, 0) << r.err;
+  std::istringstream csv(perron::read_file(dir_ / "o" / "timeseries.csv"));
+  std::string line;
+  std::getline(csv, line);
+  ASSERT_EQ(line, "time,V[B1],Q[B1],Vn[B1],E[B1],P[B1]");
+  std::vector<std::vector<double>> rows;
+  while (std::getline(csv, line)) {
+    std::vector<double> row;
+    std::istringstream fields(line);
+    for (std::string f; std::getline(fields, f, ',');) row.push_back(std::stod(f));
+    rows.push_back(row);
+  }
+  std::size_t at = 0;
+  while (at < rows.size() && std::abs(rows[at][0] - 20.0) > 1e-9) ++at;
+  ASSERT_LT(at, rows.size());
+  ASSERT_GE(at, 2u);
+  const auto& before = rows[at - 1];
+  const auto& event = rows[at];
+  const auto& earlier = rows[at - 2];
+  EXPECT_NEAR(event[2] - before[2], 0.06, 5e-3);         // Q jumps at the event row
+  EXPECT_NEAR(event[1] - before[1], -0.9 * 0.06, 5e-3);  // V = Vn - KQ Q jumps with it
+  EXPECT_NEAR(event[3], before[3], 1e-3);                // Vn is continuous
+  EXPECT_LT(std::abs(before[2] - earlier[2]), 5e-3);     // no jump one row earlier
 }
 
 }  // namespace

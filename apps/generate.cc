@@ -46,7 +46,7 @@ int run_generate(const GenerateArgs& args) {
   const fs::path out(args.out);
   std::error_code ec;
   fs::create_directories(out, ec);
-  if (ec) throw InputError("cannot create output directory: " + ec.message(), out.string());
+  if (ec) throw RunFailure("cannot create output directory: " + ec.message(), out.string());
   write_edge_csv(out / "edges.csv", graph);
   write_node_values(out / "target.csv", graph, capacity);
   if (args.scenario) {

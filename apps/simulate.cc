@@ -157,8 +157,8 @@ int run_simulate(const SimulateArgs& args) {
                              result.solver_warnings, result.first_solver_warning);
   }
   if (!result.completed) {
-    std::cerr << "perron: error: " << scenario.file << ": simulation stopped: " << result.failure
-              << "\n";
+    std::cerr << "perron: error: " << printable(scenario.file)
+              << ": simulation stopped: " << printable(result.failure) << "\n";
     return kExitRuntime;
   }
   if (!args.no_plots) {
@@ -195,7 +195,7 @@ int run_simulate(const SimulateArgs& args) {
       for (const std::string& w : plot.warnings) std::cerr << "perron: warning: " << w << "\n";
     }
     if (!plot.ok) {
-      std::cerr << "perron: error: " << plot.message << "\n";
+      std::cerr << "perron: error: " << printable(plot.message) << "\n";
       return kExitRuntime;
     }
   }

@@ -1,5 +1,7 @@
 #include "perron/generators.hpp"
 
+#include <fmt/format.h>
+
 #include <charconv>
 #include <cmath>
 #include <random>
@@ -42,11 +44,7 @@ double uniform_unit(Engine& rng) { return static_cast<double>(rng() >> 11) * 0x1
 // a marker array needs fewer than 4/3 draws per target on average and O(1) work per draw.
 bool dense(NodeIndex n, int degree) { return 4 * static_cast<std::int64_t>(degree) >= n; }
 
-std::string format_double(double x) {
-  char buf[32];
-  const auto r = std::to_chars(buf, buf + sizeof buf, x);
-  return std::string(buf, r.ptr);
-}
+std::string format_double(double x) { return fmt::format("{}", x); }
 
 std::vector<std::string> numbered_ids(NodeIndex n) {
   std::vector<std::string> ids(static_cast<std::size_t>(n));

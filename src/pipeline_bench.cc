@@ -172,13 +172,13 @@ PipelineBenchReport run_pipeline_bench(const PipelineBenchOptions& options) {
     // Seeded, unequal initial state (the peer's distributions): V ~ 1 + U(-0.05, 0.05),
     // Q ~ U(-0.1, 0.1), Vn = V + KQ Q, E ~ U(0.2, 0.9), P ~ U(-0.1, 0.1).
     std::vector<double> x0(model.state_size());
+    const StateView state(x0, n);
     for (std::size_t i = 0; i < n; ++i) {
       const double v = 1.0 + 0.1 * (unit(rng) - 0.5);
       const double q = 0.2 * (unit(rng) - 0.5);
-      x0[i] = v + model.agents[i].droop_q * q;
-      x0[n + i] = q;
-      x0[2 * n + i] = 0.2 + 0.7 * unit(rng);
-      x0[3 * n + i] = 0.2 * (unit(rng) - 0.5);
+      const double e = 0.2 + 0.7 * unit(rng);
+      const double p = 0.2 * (unit(rng) - 0.5);
+      state.set_agent(i, {AbstractPlant::voltage_setpoint(model.agents[i].droop_q, v, q), q, e, p});
     }
     SimulationOptions sim;
     sim.duration = options.duration;

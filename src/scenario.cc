@@ -23,11 +23,6 @@ namespace {
 // Shortest text that reads back to the same double (fmt's default for doubles).
 std::string num(double v) { return fmt::format("{}", v); }
 
-// The most output samples, duration / output_interval, a scenario may ask for: every recorded
-// agent keeps 5 doubles per sample in memory and one CSV row per sample is written, so 1e7
-// samples are already ~400 MB per recorded agent.
-constexpr double kMaxOutputSamples = 1e7;
-
 int line_of(const toml::node& node) { return static_cast<int>(node.source().begin.line); }
 
 // Field access with the file's line in every message. Unknown keys are errors, so that a typo
@@ -708,7 +703,8 @@ std::vector<double> initial_state(const Scenario& scenario, const ClosedLoopMode
   std::vector<AgentState> states(scenario.agents.size());
   for (std::size_t i = 0; i < states.size(); ++i) {
     const AgentSpec& a = scenario.agents[i];
-    states[i] = {a.v0 + model.agents[i].droop_q * a.q0, a.q0, a.soc0, a.p0};
+    states[i] = {AbstractPlant::voltage_setpoint(model.agents[i].droop_q, a.v0, a.q0), a.q0, a.soc0,
+                 a.p0};
   }
   return pack_state(states);
 }

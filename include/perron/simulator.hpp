@@ -17,7 +17,10 @@ namespace perron {
 inline constexpr double kMinRelativeTolerance = 1e-15;   // rounding floor of a double state
 inline constexpr double kMinAbsoluteTolerance = 1e-300;  // normal, so 1/atol is finite
 inline constexpr double kMaxErrorBias = 1e6;
-inline constexpr double kMaxOutputSamples = 1e8;  // duration / output_interval
+// The most output samples, duration / output_interval: every recorded agent keeps 5 doubles per
+// sample in memory and one CSV row per sample is written, so 1e7 samples are already ~400 MB
+// per recorded agent.
+inline constexpr double kMaxOutputSamples = 1e7;
 // Events within this many output intervals of a grid time (or of each other's integration
 // point) are merged with it: no integration segment is shorter than rounding.
 inline constexpr double kEventMergeTolerance = 1e-9;

@@ -100,7 +100,7 @@ PERRON_RC_PROP(Codec, MutatedEncodingsNeverCrashAndAreClassified, 0x6d75746174UL
   std::vector<std::uint8_t> bytes(valid.begin(), valid.end());
   const int mutations = *rc::gen::inRange(1, 6);
   for (int k = 0; k < mutations; ++k) {
-    switch (*rc::gen::inRange(0, 4)) {
+    switch (*rc::gen::inRange(0, 5)) {
       case 0:  // flip one bit
         if (!bytes.empty()) {
           const auto at = *rc::gen::inRange<std::size_t>(0, bytes.size());
@@ -112,6 +112,19 @@ PERRON_RC_PROP(Codec, MutatedEncodingsNeverCrashAndAreClassified, 0x6d75746174UL
         break;
       case 2:  // append
         bytes.push_back(*rc::gen::arbitrary<std::uint8_t>());
+        break;
+      case 3:  // a special double (NaN, infinities, extremes, -0) over a time or payload field
+        if (bytes.size() >= 24) {
+          const double special[] = {
+              std::numeric_limits<double>::quiet_NaN(), std::numeric_limits<double>::infinity(),
+              -std::numeric_limits<double>::infinity(), std::numeric_limits<double>::denorm_min(),
+              std::numeric_limits<double>::max(),       -0.0};
+          const double x = special[*rc::gen::inRange(0, 6)];
+          const auto field = *rc::gen::inRange<std::size_t>(0, (bytes.size() - 16) / 8);
+          const auto bits = std::bit_cast<std::uint64_t>(x);
+          for (int b = 0; b < 8; ++b)
+            bytes[16 + 8 * field + b] = static_cast<std::uint8_t>(bits >> (8 * b));
+        }
         break;
       default:  // overwrite one byte
         if (!bytes.empty())

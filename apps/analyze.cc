@@ -1,7 +1,9 @@
 // perron analyze: spectra, decay rates and the second-order gain condition of a scenario's
 // loops, or of one graph and target.
 #include <fmt/core.h>
+#include <fmt/format.h>
 
+#include <algorithm>
 #include <optional>
 #include <string>
 #include <vector>
@@ -10,6 +12,7 @@
 #include "perron/connectivity.hpp"
 #include "perron/error.hpp"
 #include "perron/graph_io.hpp"
+#include "perron/model_stability.hpp"
 #include "perron/perron_root.hpp"
 #include "perron/report.hpp"
 #include "perron/scenario.hpp"
@@ -22,16 +25,34 @@ namespace {
 
 using nlohmann::json;
 
-json first_order_json(const LoopSpectrum& s) {
-  return {{"decay_rate", finite_or_null(s.decay_rate)},
-          {"spectral_abscissa", finite_or_null(s.spectral_abscissa)},
-          {"stable", s.stable},
-          {"spectrum_complete", s.complete},
-          {"structural_zero_modes", s.structural_zero_modes}};
+// A verdict that may be unknown (Arnoldi did not converge): null then, never a guess.
+json verdict_json(const LoopSpectrum& s) { return s.converged ? json(s.stable) : json(); }
+
+// The rightmost eigenvalues as [re, im] pairs (structural zero modes included), at most
+// `count` + the structural ones: what the sparse path computes, and the same head of the
+// dense spectrum.
+json rightmost_json(const LoopSpectrum& s, int count) {
+  json a = json::array();
+  const std::size_t k =
+      std::min(s.eigenvalues.size(), static_cast<std::size_t>(count + s.structural_zero_modes));
+  for (std::size_t i = 0; i < k; ++i) {
+    a.push_back({finite_or_null(s.eigenvalues[i].real()), finite_or_null(s.eigenvalues[i].imag())});
+  }
+  return a;
 }
 
-json second_order_json(const SecondOrderAnalysis& a) {
-  json j = first_order_json(a.closed_loop);
+json first_order_json(const LoopSpectrum& s, int rightmost_count) {
+  return {{"decay_rate", finite_or_null(s.decay_rate)},
+          {"spectral_abscissa", finite_or_null(s.spectral_abscissa)},
+          {"stable", verdict_json(s)},
+          {"converged", s.converged},
+          {"spectrum_complete", s.complete},
+          {"structural_zero_modes", s.structural_zero_modes},
+          {"rightmost_eigenvalues", rightmost_json(s, rightmost_count)}};
+}
+
+json second_order_json(const SecondOrderAnalysis& a, int rightmost_count) {
+  json j = first_order_json(a.closed_loop, rightmost_count);
   j["gain_bound"] = a.gain_bound ? json(*a.gain_bound) : json();
   j["gain_ratio"] = finite_or_null(a.gain_ratio);
   j["condition_holds"] = a.condition_holds ? json(*a.condition_holds) : json();
@@ -39,71 +60,99 @@ json second_order_json(const SecondOrderAnalysis& a) {
   return j;
 }
 
+// The recommendation is a value: infeasible (kP above its cap, or none at all) is reported with
+// its reason, not as an error.
+json recommendation_json(const GainRecommendation& r) {
+  return {{"feasible", r.feasible},
+          {"k_power", r.power_gain ? finite_or_null(*r.power_gain) : json()},
+          {"k_energy", finite_or_null(r.energy_gain)},
+          {"decay_rate", r.decay_rate ? finite_or_null(*r.decay_rate) : json()},
+          {"min_power_gain", finite_or_null(r.min_power_gain)},
+          {"max_power_gain", finite_or_null(r.max_power_gain)},
+          {"reason", r.feasible ? json() : json(r.reason)}};
+}
+
+// analyze --graph computes spectra densely up to kDenseSpectrumMaxNodes agents and with
+// Arnoldi (rightmost eigenvalues, converged flags, gain bound unknown) up to this many: above,
+// Arnoldi takes ~10 s at 5000 agents on small-world graphs and minutes at 10^4.
+constexpr NodeIndex kAnalyzeMaxNodes = 5000;
+
 struct AnalyzeArgs {
-  std::string scenario, graph, target;
-  std::optional<double> kP, kE;
-  double time_scale = 1.0, k_first_order = 1.0;
+  std::string scenario, graph, target, leader;
+  std::optional<double> kP, kE, time_scale, k_first_order;
 };
 
 int run_analyze(const AnalyzeArgs& args) {
   json j;
   if (!args.scenario.empty()) {
-    if (!args.graph.empty() || !args.target.empty()) {
-      throw InputError("give either SCENARIO.toml or --graph/--target, not both");
+    if (!args.graph.empty() || !args.target.empty() || !args.leader.empty()) {
+      throw InputError("give either SCENARIO.toml or --graph/--target/--leader, not both");
+    }
+    // A scenario's gains are its [gains] table, the ones `simulate` runs: analysing others
+    // under the scenario's name would report a verdict for a run that does not exist.
+    std::vector<std::string> given;
+    if (args.kP) given.push_back(fmt::format("--kP {}", *args.kP));
+    if (args.kE) given.push_back(fmt::format("--kE {}", *args.kE));
+    if (args.time_scale) given.push_back(fmt::format("--time-scale {}", *args.time_scale));
+    if (args.k_first_order) given.push_back(fmt::format("--gain {}", *args.k_first_order));
+    if (!given.empty()) {
+      throw InputError(fmt::format("{} given with a scenario: --kP, --kE, --time-scale and --gain "
+                                   "apply to --graph only; set the scenario's gains in its "
+                                   "[gains] table",
+                                   fmt::join(given, ", ")),
+                       args.scenario);
     }
     const Scenario scenario = load_scenario(args.scenario);
     const ClosedLoopModel model = scenario_model(scenario);
     const ModelStability st = analyze_model(model);
+    constexpr int kShown = 6;
     j["scenario"] = scenario.name;
     j["nodes"] = model.graph.ids();
     j["spectral_radius"] = model.spectral_radius;
-    j["voltage"] = first_order_json(st.voltage);
-    j["reactive_power"] = first_order_json(st.reactive);
-    j["soc"] = second_order_json(st.soc);
-    j["stable"] = st.all_stable();
+    j["voltage"] = first_order_json(st.voltage, kShown);
+    j["reactive_power"] = first_order_json(st.reactive, kShown);
+    j["soc"] = second_order_json(st.soc, kShown);
+    const std::optional<bool> stable = st.verdict();
+    j["stable"] = stable ? json(*stable) : json();
     if (st.soc.gain_bound) {
-      SecondOrderLoop loop{&model.graph,           model.power_design.weights,
-                           model.power_design.eigenvalue, scenario.gains.k_power,
-                           scenario.gains.k_energy, scenario.gains.time_scale};
-      const auto rec = recommend_power_gain(loop);
-      j["soc"]["recommended"] = {{"k_power", rec.power_gain},
-                                 {"k_energy", rec.energy_gain},
-                                 {"decay_rate", rec.decay_rate}};
+      SecondOrderLoop loop{
+          &model.graph,           model.power_design.weights, model.power_design.eigenvalue,
+          scenario.gains.k_power, scenario.gains.k_energy,    scenario.gains.time_scale};
+      j["soc"]["recommended"] = recommendation_json(recommend_power_gain(loop));
     }
   } else {
     if (args.graph.empty() || args.target.empty()) {
       throw InputError("analyze needs SCENARIO.toml or both --graph and --target");
     }
+    GraphAnalysisOptions options;
+    if (!args.leader.empty()) options.leader = args.leader;
+    options.gain = args.k_first_order.value_or(1.0);
+    options.k_power = args.kP.value_or(1.0);
+    options.k_energy = args.kE.value_or(1.0);
+    options.time_scale = args.time_scale.value_or(1.0);
+    options.validate();
     const Graph graph = read_graph(args.graph);
     require_strongly_connected(graph, args.graph);
-    if (graph.num_nodes() > kDenseSpectrumMaxNodes) {
-      throw InputError(
-          fmt::format(
-              "analyze computes whole spectra and is limited to {} agents (this graph has {})",
-              kDenseSpectrumMaxNodes, graph.num_nodes()),
-          args.graph);
+    if (graph.num_nodes() > kAnalyzeMaxNodes) {
+      throw InputError(fmt::format("analyze computes spectra for at most {} agents (dense up to "
+                                   "{}, Arnoldi above); this graph has {}",
+                                   kAnalyzeMaxNodes, kDenseSpectrumMaxNodes, graph.num_nodes()),
+                       args.graph);
     }
     const std::vector<double> target = read_node_values(args.target, graph);
     const PerronResult rho = perron_root(graph);
     const WeightDesign d = design_weights(graph, target, rho.root);
+    const GraphAnalysis a = analyze_graph(graph, d, options, args.graph);
     j["nodes"] = graph.ids();
     j["spectral_radius"] = rho.root;
-    const LoopSpectrum leaderless =
-        analyze_first_order({&graph, d.weights, d.eigenvalue, {}, args.k_first_order});
-    j["leaderless"] = first_order_json(leaderless);
-    // Pinned first-order loop with the first node as the leader (b = 1), as in the paper's case.
-    std::vector<double> pinning(static_cast<std::size_t>(graph.num_nodes()), 0.0);
-    pinning[0] = 1.0;
-    j["pinned"] = first_order_json(
-        analyze_first_order({&graph, d.weights, d.eigenvalue, pinning, args.k_first_order}));
-    j["pinned"]["leader"] = graph.id(0);
-    SecondOrderLoop loop{&graph,         d.weights, d.eigenvalue, args.kP.value_or(1.0),
-                         args.kE.value_or(1.0), args.time_scale};
-    const SecondOrderAnalysis so = analyze_second_order(loop);
-    j["second_order"] = second_order_json(so);
-    j["second_order"]["k_power"] = loop.power_gain;
-    j["second_order"]["k_energy"] = loop.energy_gain;
-    j["second_order"]["time_scale"] = loop.time_scale;
+    j["leaderless"] = first_order_json(a.leaderless, options.rightmost_count);
+    // Pinned first-order loop with one leader (b = 1), as in the paper's case.
+    j["pinned"] = first_order_json(a.pinned, options.rightmost_count);
+    j["pinned"]["leader"] = graph.id(a.leader);
+    j["second_order"] = second_order_json(a.second_order, options.rightmost_count);
+    j["second_order"]["k_power"] = options.k_power;
+    j["second_order"]["k_energy"] = options.k_energy;
+    j["second_order"]["time_scale"] = options.time_scale;
   }
   write_stdout(j.dump(2) + "\n");
   return 0;
@@ -119,11 +168,16 @@ Runner add_analyze(CLI::App& app) {
   cmd->add_option("--graph", args->graph, "Edge list CSV (with --target)");
   cmd->add_option("--target", args->target,
                   "Target vector CSV: the Perron vector of every loop analysed");
-  cmd->add_option("--kP", args->kP, "Power (velocity) gain of the second-order loop (default 1)");
-  cmd->add_option("--kE", args->kE, "Energy (position) gain of the second-order loop (default 1)");
+  cmd->add_option("--leader", args->leader,
+                  "Leader of the pinned first-order loop (--graph; default the first node)");
+  cmd->add_option("--kP", args->kP,
+                  "Power (velocity) gain of the second-order loop (--graph; default 1)");
+  cmd->add_option("--kE", args->kE,
+                  "Energy (position) gain of the second-order loop (--graph; default 1)");
   cmd->add_option("--time-scale", args->time_scale,
-                  "Time scale T of dE/dt = -(1/T) KP P (default 1)");
-  cmd->add_option("--gain", args->k_first_order, "Gain of the first-order loops (default 1)");
+                  "Time scale T of dE/dt = -(1/T) KP P (--graph; default 1)");
+  cmd->add_option("--gain", args->k_first_order,
+                  "Gain of the first-order loops (--graph; default 1)");
   return [cmd, args]() { return *cmd ? run_analyze(*args) : -1; };
 }
 

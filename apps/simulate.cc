@@ -26,28 +26,6 @@ namespace {
 
 namespace fs = std::filesystem;
 
-// Refusal text for unstable gains.
-std::optional<std::string> instability(const ModelStability& st, const ControlGains& g) {
-  if (!st.voltage.stable)
-    return fmt::format("voltage loop is not stable (spectral abscissa {})",
-                       st.voltage.spectral_abscissa);
-  if (!st.reactive.stable)
-    return fmt::format("reactive-power loop is not stable (spectral abscissa {})",
-                       st.reactive.spectral_abscissa);
-  if (st.soc.condition_holds && !*st.soc.condition_holds) {
-    return fmt::format(
-        "SoC/active-power loop is unstable: k_power^2 * time_scale / k_energy = {:.6g} does not "
-        "exceed the gain bound {:.6g}; "
-        "use k_power > {:.6g} (for k_energy = {:g}, time_scale = {:g}) or pass --allow-unstable",
-        st.soc.gain_ratio, *st.soc.gain_bound, *st.soc.min_power_gain, g.k_energy, g.time_scale);
-  }
-  if (!st.spectra_computed) return std::nullopt;  // second-order condition unverified at this size
-  if (!st.soc.closed_loop.stable)
-    return fmt::format("SoC/active-power loop is not stable (spectral abscissa {})",
-                       st.soc.closed_loop.spectral_abscissa);
-  return std::nullopt;
-}
-
 struct SimulateArgs {
   std::string scenario;
   std::string out = "perron-out";
@@ -110,8 +88,9 @@ int run_simulate(const SimulateArgs& args) {
         "stable by theorem, the second-order gain condition is not verified\n",
         model.num_agents(), kDenseSpectrumMaxNodes);
   }
-  if (auto why = instability(stability, scenario.gains)) {
-    if (!args.allow_unstable) throw InputError(*why, scenario.file);
+  if (auto why = instability_reason(stability, scenario.gains)) {
+    if (!args.allow_unstable)
+      throw InputError(*why + "; pass --allow-unstable to simulate anyway", scenario.file);
     if (!args.quiet)
       std::cerr << "perron: warning: " << *why << " — simulating anyway (--allow-unstable)\n";
   }

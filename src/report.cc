@@ -41,37 +41,6 @@ nlohmann::json objective(const ObjectiveSummary& o, const char* measure_name) {
 
 }  // namespace
 
-ModelStability analyze_model(const ClosedLoopModel& m) {
-  ModelStability s;
-  if (m.num_agents() > kDenseSpectrumMaxNodes) {
-    s.spectra_computed = false;
-    for (LoopSpectrum* l : {&s.voltage, &s.reactive, &s.soc.closed_loop}) {
-      l->spectral_abscissa = l->decay_rate = std::numeric_limits<double>::quiet_NaN();
-      l->complete = false;
-    }
-    s.voltage.stable = s.reactive.stable = true;  // by the M-matrix / Perron-Frobenius theorems
-    s.reactive.structural_zero_modes = 1;
-    s.soc.closed_loop.structural_zero_modes = 2;
-    s.soc.gain_ratio = m.gains.k_power * m.gains.k_power * m.gains.time_scale / m.gains.k_energy;
-    return s;
-  }
-  std::vector<double> pinning(m.agents.size());
-  for (std::size_t i = 0; i < pinning.size(); ++i) pinning[i] = m.agents[i].pinning_gain;
-  s.voltage = analyze_first_order({&m.graph, m.voltage_design.weights, m.voltage_design.eigenvalue,
-                                   pinning, m.gains.k_voltage});
-  s.reactive = analyze_first_order(
-      {&m.graph, m.reactive_design.weights, m.reactive_design.eigenvalue, {}, m.gains.k_reactive});
-  SecondOrderLoop soc;
-  soc.graph = &m.graph;
-  soc.weights = m.power_design.weights;
-  soc.eigenvalue = m.power_design.eigenvalue;
-  soc.power_gain = m.gains.k_power;
-  soc.energy_gain = m.gains.k_energy;
-  soc.time_scale = m.gains.time_scale;
-  s.soc = analyze_second_order(soc);
-  return s;
-}
-
 std::string timeseries_csv(const ClosedLoopModel& model, const SimulationResult& result) {
   std::string out = "time";
   for (const char* q : {"V", "Q", "Vn", "E", "P"}) {
@@ -130,6 +99,9 @@ std::string summary_json(const Scenario& scenario, const ClosedLoopModel& model,
   s["spectrum_complete"] =
       st.voltage.complete && st.reactive.complete && st.soc.closed_loop.complete;
   s["spectra_computed"] = st.spectra_computed;
+  // The verdict over the three loops: null when the second-order condition is unverified.
+  const std::optional<bool> stable = st.verdict();
+  s["stable"] = stable ? json(*stable) : json();
   j["stability"] = s;
   j["run"] = {{"completed", result.completed},
               {"diverged", result.diverged},

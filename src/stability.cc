@@ -31,8 +31,10 @@ using cd = std::complex<double>;
 // error of a simple eigenvalue is ~ eps * ||A|| * condition, far below this. Farther away means
 // that `eigenvalue` is not the Perron root of the weights: bad input.
 constexpr double kZeroModeTolerance = 1e-8;
-// stable <=> abscissa < -kStableMargin * scale (see the header).
-constexpr double kStableMargin = 1e-10;
+// stable <=> abscissa < -kStableMargin * dim * eps * scale (see the header): the computed
+// eigenvalues of a dim x dim matrix carry a rounding error of ~ dim * eps * ||A||, so any
+// abscissa closer to 0 than a safe multiple of it cannot be told from a zero mode.
+constexpr double kStableMargin = 100.0;
 // Arnoldi: relative tolerance and restarts.
 constexpr double kArnoldiTolerance = 1e-11;
 constexpr int kArnoldiMaxIterations = 1000;
@@ -151,14 +153,25 @@ void sort_rightmost_first(std::vector<cd>& ev) {
   });
 }
 
+// The stability threshold of a dim x dim closed loop of infinity norm `scale`: the abscissa must
+// lie below -margin to be told from a numerically zero mode. Dense: the rounding error of the
+// computed eigenvalues, ~ dim eps ||A||, with a safety factor kStableMargin (an absolute 1e-10
+// ||A|| wrongly refused loops whose norm is dominated by a large pinning gain: ||A|| = 1e10
+// with a slowest mode at -1). Arnoldi: its residual tolerance on the shifted operator (Ritz
+// values up to 3 scale) when that is larger.
+double stability_margin(double scale, Eigen::Index dim, bool arnoldi) {
+  const double rounding =
+      kStableMargin * static_cast<double>(dim) * std::numeric_limits<double>::epsilon() * scale;
+  return arnoldi ? std::max(rounding, 3.0 * kArnoldiTolerance * scale) : rounding;
+}
+
 // Fills abscissa, decay rate and verdict from the non-structural eigenvalues.
-void finish(LoopSpectrum& s, const std::vector<cd>& non_structural, double scale) {
+void finish(LoopSpectrum& s, const std::vector<cd>& non_structural, double margin) {
   double abscissa = -std::numeric_limits<double>::infinity();
   for (cd z : non_structural) abscissa = std::max(abscissa, z.real());
-  if (non_structural.empty()) abscissa = -std::numeric_limits<double>::infinity();
   s.spectral_abscissa = abscissa;
   s.decay_rate = -abscissa;
-  s.stable = s.converged && abscissa < -kStableMargin * scale;
+  s.stable = s.converged && abscissa < -margin;
 }
 
 // ---- Sparse path (Spectra) -------------------------------------------------------------------
@@ -363,7 +376,7 @@ LoopSpectrum analyze_first_order(const FirstOrderLoop& loop) {
     rest.erase(rest.begin() + static_cast<std::ptrdiff_t>(z));
   }
   out.eigenvalues = std::move(ev);
-  finish(out, rest, scale);
+  finish(out, rest, stability_margin(scale, static_cast<Eigen::Index>(n), !out.complete));
   return out;
 }
 
@@ -416,7 +429,7 @@ SecondOrderAnalysis analyze_second_order(const SecondOrderLoop& loop) {
     sort_rightmost_first(all);
     cl.eigenvalues = std::move(all);
     cl.complete = true;
-    finish(cl, roots, scale);
+    finish(cl, roots, stability_margin(scale, 2 * n, false));
 
     const double bound = has_extra_zero_mode(lap.non_structural)
                              ? std::numeric_limits<double>::infinity()
@@ -442,7 +455,7 @@ SecondOrderAnalysis analyze_second_order(const SecondOrderLoop& loop) {
     ArnoldiResult r = rightmost_eigenvalues(op, 1, true);
     if (r.values.empty()) {
       cl.converged = false;
-      finish(cl, {}, scale);
+      finish(cl, {}, stability_margin(scale, 2 * n, true));
       cl.spectral_abscissa = std::numeric_limits<double>::quiet_NaN();
       cl.decay_rate = std::numeric_limits<double>::quiet_NaN();
       return out;
@@ -495,7 +508,7 @@ SecondOrderAnalysis analyze_second_order(const SecondOrderLoop& loop) {
   for (cd z : r.values) ev.push_back(z - shift);
   cl.converged = r.converged;
   cl.complete = false;
-  finish(cl, ev, scale);
+  finish(cl, ev, stability_margin(scale, 2 * n, true));
   // Report the (deflated) structural double 0 as in the dense path.
   ev.push_back(cd(0.0, 0.0));
   ev.push_back(cd(0.0, 0.0));
@@ -522,21 +535,28 @@ GainRecommendation recommend_power_gain(const SecondOrderLoop& loop, double marg
   }
   const double ke_over_t = loop.energy_gain / loop.time_scale;
   const LaplacianSpectrum lap = dense_laplacian_spectrum(loop, kName);
+  GainRecommendation rec;
+  rec.energy_gain = loop.energy_gain;
+  rec.max_power_gain = max_power_gain;
   if (has_extra_zero_mode(lap.non_structural)) {
-    throw InputError(std::string(kName) +
-                     ": I - W/lambda has a repeated zero eigenvalue (graph not strongly "
-                     "connected?); no power gain reaches multiconsensus");
+    rec.min_power_gain = std::numeric_limits<double>::infinity();
+    rec.reason =
+        "I - W/lambda has a repeated zero eigenvalue (graph not strongly connected?); no power "
+        "gain reaches multiconsensus";
+    return rec;
   }
   const double bound = second_order_gain_bound(lap.non_structural);
   const double k_min = std::sqrt(bound * ke_over_t);
+  rec.min_power_gain = k_min;
   // kP^2 T / kE > bound  <=>  kP > k_min; the margin keeps the pairs off the imaginary axis.
   double lo = k_min * (1.0 + margin);
   if (!(lo > 0.0)) lo = std::min(1e-3, 1e-3 * max_power_gain);  // all mu real: any kP > 0 works
   const double hi = max_power_gain;
   if (!(lo <= hi)) {
-    throw InputError(std::string(kName) + ": the smallest admissible power gain " + fmt_double(lo) +
-                     " (= sqrt(bound kE / T) (1 + margin), bound " + fmt_double(bound) +
-                     ") exceeds max_power_gain = " + fmt_double(hi));
+    rec.reason = "the smallest admissible power gain " + fmt_double(lo) +
+                 " (= sqrt(bound kE / T) (1 + margin), bound " + fmt_double(bound) +
+                 ") exceeds max_power_gain = " + fmt_double(hi);
+    return rec;
   }
 
   // decay(kP) = -max Re over all non-structural roots: a minimum of smooth functions, hence
@@ -575,11 +595,9 @@ GainRecommendation recommend_power_gain(const SecondOrderLoop& loop, double marg
     const double fm = std::max(f1, f2);
     if (fm > best_val) best_val = fm, best_x = xm;
   }
-  GainRecommendation rec;
+  rec.feasible = true;
   rec.power_gain = std::clamp(std::exp(best_x), lo, hi);
-  rec.energy_gain = loop.energy_gain;
-  rec.decay_rate = -rightmost_root(lap.non_structural, rec.power_gain, ke_over_t);
-  rec.min_power_gain = k_min;
+  rec.decay_rate = -rightmost_root(lap.non_structural, *rec.power_gain, ke_over_t);
   return rec;
 }
 

@@ -272,8 +272,9 @@ TEST(SecondOrder, RealSpectrumHasZeroBound) {
   EXPECT_TRUE(*a.condition_holds);
   EXPECT_TRUE(a.closed_loop.stable);
   const auto rec = recommend_power_gain(loop);
-  EXPECT_GT(rec.power_gain, 0.0);
-  EXPECT_GT(rec.decay_rate, 0.0);
+  ASSERT_TRUE(rec.feasible) << rec.reason;
+  EXPECT_GT(*rec.power_gain, 0.0);
+  EXPECT_GT(*rec.decay_rate, 0.0);
 }
 
 // ---- Errata of the paper (theory notes), on the 4-agent example ------------------------------
@@ -471,7 +472,14 @@ TEST(SparsePath, SecondOrderClusterIsReportedNotConverged) {
 // ---- Gain recommendation ---------------------------------------------------------------------
 
 void check_recommendation(const SecondOrderLoop& loop, double margin, double max_gain) {
-  const GainRecommendation rec = recommend_power_gain(loop, margin, max_gain);
+  const GainRecommendation r = recommend_power_gain(loop, margin, max_gain);
+  ASSERT_TRUE(r.feasible) << r.reason;
+  EXPECT_TRUE(r.reason.empty());
+  EXPECT_EQ(r.max_power_gain, max_gain);
+  ASSERT_TRUE(r.power_gain && r.decay_rate);
+  struct {
+    double power_gain, decay_rate, min_power_gain, energy_gain;
+  } rec{*r.power_gain, *r.decay_rate, r.min_power_gain, r.energy_gain};
   const SecondOrderAnalysis at =
       analyze_second_order({loop.graph, loop.weights, loop.eigenvalue, rec.power_gain,
                             loop.energy_gain, loop.time_scale});
@@ -524,9 +532,41 @@ TEST(RecommendPowerGain, Errors) {
   SecondOrderLoop loop{&g, w, rho, 1.0, 1.0, 1.0};
   EXPECT_THROW(recommend_power_gain(loop, -0.1), InputError);
   EXPECT_THROW(recommend_power_gain(loop, 0.2, 0.0), InputError);
-  EXPECT_THROW(recommend_power_gain(loop, 0.2, 0.1), InputError);  // below kP_min
+  EXPECT_THROW(recommend_power_gain(loop, 0.2, std::nan("")), InputError);
   loop.dense_max_nodes = 3;
   EXPECT_THROW(recommend_power_gain(loop), InputError);  // needs the full spectrum
+}
+
+// A cap below the smallest admissible kP is a numerical outcome, not bad input: the
+// recommendation says it is infeasible and why, and the bound it reports is the true one
+// (the example's bound 0.4224 with kE = 1, T = 1 gives kP_min = 0.65, above the cap 0.1).
+TEST(RecommendPowerGain, CapBelowTheSmallestStableGainIsAValue) {
+  Graph g = example_graph();
+  const double rho = perron_root(dense_weights(g, ones_weights(g)));
+  const auto w = designed_weights(g, inverse(kKP), rho);
+  const SecondOrderLoop loop{&g, w, rho, 1.0, 1.0, 1.0};
+  GainRecommendation rec;
+  ASSERT_NO_THROW(rec = recommend_power_gain(loop, 0.2, 0.1));
+  EXPECT_FALSE(rec.feasible);
+  EXPECT_FALSE(rec.power_gain.has_value());
+  EXPECT_FALSE(rec.decay_rate.has_value());
+  EXPECT_NE(rec.reason.find("exceeds max_power_gain = 0.1"), std::string::npos) << rec.reason;
+  EXPECT_NEAR(rec.min_power_gain, std::sqrt(*analyze_second_order(loop).gain_bound), 1e-12);
+  EXPECT_GT(rec.min_power_gain * 1.2, 0.1);
+  EXPECT_EQ(rec.max_power_gain, 0.1);
+  // With the cap above kP_min (1 + margin) the same loop is feasible.
+  EXPECT_TRUE(recommend_power_gain(loop, 0.2, 1.0).feasible);
+}
+
+// No kP stabilises a loop whose -L has a repeated zero (two disjoint rings): a value too.
+TEST(RecommendPowerGain, RepeatedZeroModeIsInfeasibleNotAnError) {
+  Graph g = make_graph(6, {{0, 1}, {1, 2}, {2, 0}, {3, 4}, {4, 5}, {5, 3}});
+  const auto w = designed_weights(g, std::vector<double>(6, 1.0), 1.0);
+  GainRecommendation rec;
+  ASSERT_NO_THROW(rec = recommend_power_gain({&g, w, 1.0, 1.0, 1.0, 1.0}));
+  EXPECT_FALSE(rec.feasible);
+  EXPECT_TRUE(std::isinf(rec.min_power_gain));
+  EXPECT_NE(rec.reason.find("repeated zero eigenvalue"), std::string::npos) << rec.reason;
 }
 
 // ---- Input validation ------------------------------------------------------------------------

@@ -12,6 +12,7 @@
 #include <complex>
 #include <optional>
 #include <span>
+#include <string>
 #include <vector>
 
 #include "perron/graph.hpp"
@@ -43,8 +44,11 @@ struct LoopSpectrum {
   int structural_zero_modes = 0;   // excluded from the abscissa (leaderless: 1; 2nd order: 2)
   double spectral_abscissa = 0.0;  // max Re over non-structural eigenvalues
   double decay_rate = 0.0;         // -spectral_abscissa
-  // spectral_abscissa < -1e-10 * scale (scale = infinity norm of the closed-loop matrix), so that
-  // a numerically zero extra mode (e.g. a graph that is not strongly connected) is not "stable".
+  // spectral_abscissa < -margin, margin = 100 dim eps scale (scale = infinity norm of the
+  // dim x dim closed-loop matrix; Arnoldi: at least 3e-11 scale, its tolerance): the rounding
+  // error of computed eigenvalues is ~ dim eps ||A||, so a numerically zero extra mode (e.g. a
+  // graph that is not strongly connected) is not "stable", while a loop whose norm is dominated
+  // by one large gain (pinning 1e10, slowest mode -1) is.
   bool stable = false;
   // Sparse path only: false when Arnoldi did not converge; eigenvalues then holds what did
   // converge, and stable is false (unknown).
@@ -89,15 +93,21 @@ double second_order_gain_bound(std::span<const std::complex<double>> laplacian_e
 // Gain recommendation for the second-order loop: for a given kE, the kP that maximises the
 // decay rate over kP in [min_power_gain * (1 + margin), kP_max] (golden-section on the
 // closed-form roots), and the decay rate reached. Requires the full spectrum (dense sizes).
+// Whether such a kP exists is a numerical outcome, reported as `feasible`, not an error.
 struct GainRecommendation {
-  double power_gain = 0.0;
-  double energy_gain = 0.0;
-  double decay_rate = 0.0;
-  double min_power_gain = 0.0;
+  bool feasible = false;  // an admissible kP exists in [min_power_gain (1 + margin), max]
+  // When !feasible: why (the smallest admissible kP exceeds max_power_gain, or no kP stabilises
+  // the loop because -L has a repeated zero eigenvalue). Empty when feasible.
+  std::string reason;
+  std::optional<double> power_gain;  // the recommended kP (empty when !feasible)
+  std::optional<double> decay_rate;  // decay rate reached with it (empty when !feasible)
+  double energy_gain = 0.0;          // kE, as given
+  double min_power_gain = 0.0;       // sqrt(bound kE / T); +inf when no kP stabilises
+  double max_power_gain = 0.0;       // the cap searched up to, as given
 };
 // If the bound is 0 (all mu real) the lower end is min(1e-3, 1e-3 max_power_gain). Throws
-// InputError when n > loop.dense_max_nodes, when margin < 0 or max_power_gain <= 0, when the lower
-// end exceeds max_power_gain, or when -L has a repeated zero eigenvalue.
+// InputError on bad arguments: n > loop.dense_max_nodes, margin < 0 or not finite,
+// max_power_gain not finite and > 0 (and the loop's own constraints).
 GainRecommendation recommend_power_gain(const SecondOrderLoop& loop, double margin = 0.2,
                                         double max_power_gain = 100.0);
 

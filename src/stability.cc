@@ -429,7 +429,7 @@ SecondOrderAnalysis analyze_second_order(const SecondOrderLoop& loop) {
     sort_rightmost_first(all);
     cl.eigenvalues = std::move(all);
     cl.complete = true;
-    finish(cl, roots, stability_margin(scale, 2 * n, false));
+    finish(cl, roots, 0.0);  // the verdict is set below from the gain condition
 
     const double bound = has_extra_zero_mode(lap.non_structural)
                              ? std::numeric_limits<double>::infinity()
@@ -437,6 +437,12 @@ SecondOrderAnalysis analyze_second_order(const SecondOrderLoop& loop) {
     out.gain_bound = bound;
     out.condition_holds = out.gain_ratio > bound;
     out.min_power_gain = std::sqrt(bound * ke_over_t);
+    // The roots come in closed form from the mu, not from a 2n x 2n eigensolver, so their
+    // error is not ~ eps ||A||: with kP = 1e8, kE = 1 the slowest root -kE/(T kP) = -1e-8 is
+    // exact to rounding while ||A|| ~ 1e8. The verdict is the theorem's (Yu, Chen, Cao): every
+    // pair is in the open left half plane iff the condition holds, with a numerically zero extra
+    // mu (no gain can help) already giving an infinite bound; the computed abscissa must agree.
+    cl.stable = *out.condition_holds && cl.spectral_abscissa < 0.0;
     return out;
   }
 

@@ -10,20 +10,31 @@
 #include "perron/stability.hpp"
 
 #include <gtest/gtest.h>
+#include <sys/wait.h>
+#include <unistd.h>
 
 #include <Eigen/Dense>
 #include <algorithm>
 #include <cmath>
 #include <complex>
+#include <filesystem>
+#include <fstream>
 #include <iostream>
 #include <limits>
+#include <nlohmann/json.hpp>
 #include <random>
 #include <set>
 #include <utility>
 #include <vector>
 
+#include "perron/atomic_file.hpp"
+#include "perron/closed_loop.hpp"
 #include "perron/error.hpp"
+#include "perron/generators.hpp"
 #include "perron/graph.hpp"
+#include "perron/model_stability.hpp"
+#include "perron/report.hpp"
+#include "perron/scenario.hpp"
 
 namespace perron {
 namespace {
@@ -442,31 +453,31 @@ TEST(SparsePath, SecondOrderAgreesWithDense) {
 }
 
 TEST(SparsePath, SecondOrderClusterIsReportedNotConverged) {
-  // With a larger kP, ~n roots crowd near -kE / (T kP), far narrower than the spectrum's width:
-  // Arnoldi cannot separate them. Then converged = false and stable = false (unknown), and
-  // whatever did converge is still a true eigenvalue.
+  // With a large kP, ~n roots crowd near -kE / (T kP), far narrower than the spectrum's width
+  // (~kP): Arnoldi cannot separate them within its restart budget. This case (n = 200, kP = 30)
+  // does not converge; the analysis must say so (converged = false, stable = false: unknown,
+  // never a verdict), and whatever did converge must still be a true eigenvalue.
   std::mt19937_64 rng(777);
   Weighted f = random_weighted(rng, 200);
-  for (double kp : {8.0, 30.0}) {
-    SecondOrderLoop loop{&f.graph, f.weights, f.lambda, kp, 1.0, 2.0};
-    const SecondOrderAnalysis dense = analyze_second_order(loop);
-    loop.dense_max_nodes = 50;
-    const SecondOrderAnalysis sparse = analyze_second_order(loop);
-    ASSERT_TRUE(dense.closed_loop.stable);
-    if (sparse.closed_loop.converged) {
-      EXPECT_NEAR(sparse.closed_loop.spectral_abscissa, dense.closed_loop.spectral_abscissa, 1e-7);
-      EXPECT_TRUE(sparse.closed_loop.stable);
-    } else {
-      EXPECT_FALSE(sparse.closed_loop.stable);
-      for (cd z : sparse.closed_loop.eigenvalues) {
-        double nearest = std::numeric_limits<double>::infinity();
-        for (cd d : dense.closed_loop.eigenvalues) nearest = std::min(nearest, std::abs(d - z));
-        EXPECT_LT(nearest, 1e-7) << z;
-      }
-    }
-    std::cout << "[ info ] n=200 kP=" << kp << " sparse: converged=" << sparse.closed_loop.converged
-              << "\n";
+  SecondOrderLoop loop{&f.graph, f.weights, f.lambda, 30.0, 1.0, 2.0};
+  const SecondOrderAnalysis dense = analyze_second_order(loop);
+  ASSERT_TRUE(dense.closed_loop.stable);  // the true verdict, which the sparse path cannot give
+  loop.dense_max_nodes = 50;
+  const SecondOrderAnalysis sparse = analyze_second_order(loop);
+  EXPECT_FALSE(sparse.closed_loop.converged);
+  EXPECT_FALSE(sparse.closed_loop.stable);
+  EXPECT_FALSE(sparse.closed_loop.complete);
+  EXPECT_FALSE(sparse.gain_bound.has_value());
+  for (cd z : sparse.closed_loop.eigenvalues) {
+    double nearest = std::numeric_limits<double>::infinity();
+    for (cd d : dense.closed_loop.eigenvalues) nearest = std::min(nearest, std::abs(d - z));
+    EXPECT_LT(nearest, 1e-7) << z;
   }
+  // The model verdict built on it is unknown, not false and not true.
+  ModelStability st;
+  st.voltage.stable = st.reactive.stable = true;
+  st.soc = sparse;
+  EXPECT_FALSE(st.verdict().has_value());
 }
 
 // ---- Gain recommendation ---------------------------------------------------------------------
@@ -634,6 +645,305 @@ TEST(SecondOrder, NotStronglyConnectedIsNeverStable) {
   EXPECT_FALSE(*a.condition_holds);
   EXPECT_FALSE(a.closed_loop.stable);
 }
+
+// ---- The stability threshold is relative to the rounding error of the loop -------------------
+
+// A large pinning gain dominates ||A||_inf (~ b) but not the slowest mode: as b -> inf the
+// leader's mode goes to -g b and the others to the eigenvalues of g (Wt - I) with the leader's
+// row and column deleted (the followers' loop with the leader frozen), the oracle here. On the
+// example graph that block is triangular with the triple eigenvalue -1 (a Jordan block), so the
+// limit is approached as b^(-1/3), and rounding (eps b relative) enters as its cube root too.
+// The old threshold -1e-10 ||A|| refused b = 1e10 ("abscissa -0.99999"); rounding is
+// ~ n eps ||A||.
+TEST(StabilityThreshold, LargePinningGainIsStable) {
+  Graph g = example_graph();
+  const double rho = perron_root(dense_weights(g, ones_weights(g)));
+  const auto w = designed_weights(g, kKappa, rho);
+  const Eigen::MatrixXd minus_l = dense_weights(g, w) / rho - Eigen::MatrixXd::Identity(4, 4);
+  const double frozen = max_real(eigenvalues(minus_l.bottomRightCorner(3, 3)));
+  ASSERT_LT(frozen, -0.1);
+  for (double b : {1e6, 1e10, 1e12}) {
+    for (double gain : {1e-9, 1.0, 1e9}) {
+      const std::vector<double> pin = {b, 0.0, 0.0, 0.0};
+      const LoopSpectrum s = analyze_first_order({&g, w, rho, pin, gain});
+      EXPECT_TRUE(s.stable) << "b=" << b << " g=" << gain << " abscissa " << s.spectral_abscissa;
+      const double tol = 2.0 * std::cbrt(1.0 / b) + std::cbrt(1e-15 * b);
+      EXPECT_NEAR(s.spectral_abscissa / gain, frozen, tol) << "b=" << b << " g=" << gain;
+    }
+  }
+}
+
+// Extreme second-order gains: with kP = 1e8, kE = 1 the slow roots are -kE/(T kP) = -1e-8
+// (s^2 - kP mu s - kE mu = 0 has the small root -c/q -> -kE/kP as |kP mu| grows) while
+// ||A|| ~ 1e8: stable by the gain condition, which the verdict must follow. Tiny and huge
+// gains on both sides of the condition agree with the explicit matrix where its eigenvalues
+// resolve the abscissa.
+TEST(StabilityThreshold, SecondOrderExtremeGains) {
+  Graph g = example_graph();
+  const double rho = perron_root(dense_weights(g, ones_weights(g)));
+  const auto w = designed_weights(g, inverse(kKP), rho);
+  const auto slow = analyze_second_order({&g, w, rho, 1e8, 1.0, 1.0});
+  EXPECT_TRUE(*slow.condition_holds);
+  EXPECT_TRUE(slow.closed_loop.stable) << slow.closed_loop.spectral_abscissa;
+  EXPECT_NEAR(slow.closed_loop.spectral_abscissa, -1e-8, 1e-10);
+  const Eigen::MatrixXd wm = dense_weights(g, w);
+  struct Case {
+    double kp, ke;
+  };
+  // bound 0.4224: ratio kP^2 / kE = 1 (stable), 0.1 (unstable), 1e6 (stable).
+  for (Case c : {Case{1e-6, 1e-12}, Case{1e-6, 1e-11}, Case{1e6, 1e6}, Case{1e3, 1e7}}) {
+    const auto a = analyze_second_order({&g, w, rho, c.kp, c.ke, 1.0});
+    const double explicit_abscissa = explicit_second_order_abscissa(wm, rho, c.kp, c.ke, 1.0);
+    EXPECT_EQ(a.closed_loop.stable, explicit_abscissa < 0.0)
+        << "kP=" << c.kp << " kE=" << c.ke << " explicit " << explicit_abscissa;
+    EXPECT_EQ(a.closed_loop.stable, *a.condition_holds);
+  }
+}
+
+// ... while a numerically zero extra mode is never stable, at any scale: two disjoint rings
+// give W/lambda - I a double zero (leaderless) or, with a leader in one ring only, a zero in the
+// other ring's block, whatever the gain and pinning.
+TEST(StabilityThreshold, NumericallyZeroExtraModeIsNeverStable) {
+  Graph g = make_graph(6, {{0, 1}, {1, 2}, {2, 0}, {3, 4}, {4, 5}, {5, 3}});
+  const auto w = designed_weights(g, std::vector<double>(6, 1.0), 1.0);
+  for (double gain : {1e-9, 1.0, 1e9}) {
+    const LoopSpectrum leaderless = analyze_first_order({&g, w, 1.0, {}, gain});
+    EXPECT_FALSE(leaderless.stable) << "g=" << gain << " " << leaderless.spectral_abscissa;
+    for (double b : {1.0, 1e10}) {
+      const std::vector<double> pin = {b, 0.0, 0.0, 0.0, 0.0, 0.0};
+      const LoopSpectrum pinned = analyze_first_order({&g, w, 1.0, pin, gain});
+      EXPECT_FALSE(pinned.stable) << "g=" << gain << " b=" << b << " " << pinned.spectral_abscissa;
+    }
+  }
+  for (double kp : {1e-6, 1.0, 1e8}) {
+    const auto a = analyze_second_order({&g, w, 1.0, kp, 1.0, 1.0});
+    EXPECT_FALSE(a.closed_loop.stable) << "kP=" << kp;
+  }
+}
+
+// ---- Model verdict and refusal (model_stability.hpp) ------------------------------------------
+
+ClosedLoopModel paper_model(double k_energy = 10.0) {
+  Scenario s = parse_scenario(paper_case_toml(), "paper_case.toml");
+  s.gains.k_energy = k_energy;
+  return scenario_model(s);
+}
+
+TEST(ModelVerdict, DenseVerdictAndRefusal) {
+  const ModelStability ok = analyze_model(paper_model());
+  EXPECT_TRUE(ok.spectra_computed);
+  EXPECT_EQ(ok.verdict(), std::optional<bool>(true));
+  EXPECT_FALSE(instability_reason(ok, paper_model().gains).has_value());
+  // kE = 1000: ratio 16 * 10 / 1000 = 0.16 < bound: verified unstable, refused with the bound.
+  const ClosedLoopModel bad_model = paper_model(1000.0);
+  const ModelStability bad = analyze_model(bad_model);
+  EXPECT_EQ(bad.verdict(), std::optional<bool>(false));
+  const auto why = instability_reason(bad, bad_model.gains);
+  ASSERT_TRUE(why.has_value());
+  EXPECT_NE(why->find("gain bound"), std::string::npos) << *why;
+  EXPECT_NE(why->find("k_energy = 1000"), std::string::npos) << *why;
+}
+
+// Above the dense limit the second-order condition is not verified: the verdict is empty (never
+// true), even for gains that are in fact unstable, and no refusal is made on it. The limit is an
+// option, so the 4-agent model exercises it; a real 2001-agent model checks the default.
+TEST(ModelVerdict, UnverifiedConditionIsNullNeverTrue) {
+  ModelStabilityOptions small;
+  small.dense_max_nodes = 3;
+  for (double ke : {10.0, 1000.0}) {
+    const ClosedLoopModel m = paper_model(ke);
+    const ModelStability st = analyze_model(m, small);
+    EXPECT_FALSE(st.spectra_computed);
+    EXPECT_FALSE(st.verdict().has_value()) << "kE=" << ke;
+    EXPECT_FALSE(instability_reason(st, m.gains).has_value());
+    EXPECT_FALSE(st.soc.condition_holds.has_value());
+  }
+  GeneratorOptions gen;
+  gen.nodes = kDenseSpectrumMaxNodes + 1;
+  gen.seed = 11;
+  Graph big = generate_graph(gen);
+  std::vector<AgentParameters> agents(static_cast<std::size_t>(big.num_nodes()));
+  for (auto& a : agents) a.droop_q = 1.0;
+  agents[0].pinning_gain = 1.0;
+  const ClosedLoopModel m = build_closed_loop(std::move(big), agents, ControlGains{});
+  const ModelStability st = analyze_model(m);
+  EXPECT_FALSE(st.spectra_computed);
+  EXPECT_FALSE(st.verdict().has_value());
+  // summary.json: "stability": {"stable": null}.
+  Scenario s = parse_scenario(paper_case_toml(), "paper_case.toml");
+  const auto summary = nlohmann::json::parse(summary_json(s, m, SimulationResult{}, st));
+  ASSERT_TRUE(summary["stability"].contains("stable"));
+  EXPECT_TRUE(summary["stability"]["stable"].is_null());
+  const ClosedLoopModel pm = paper_model();
+  const auto dense_summary =
+      nlohmann::json::parse(summary_json(s, pm, SimulationResult{}, analyze_model(pm)));
+  EXPECT_EQ(dense_summary["stability"]["stable"], true);
+  EXPECT_EQ(
+      nlohmann::json::parse(summary_json(
+          s, pm, SimulationResult{}, analyze_model(paper_model(1000.0))))["stability"]["stable"],
+      false);
+  EXPECT_THROW(analyze_model(pm, ModelStabilityOptions{-1}), InputError);
+}
+
+// ---- One graph and target (analyze --graph) ----------------------------------------------------
+
+TEST(GraphAnalysis, LeaderIsAnOptionValidatedByName) {
+  Graph g = example_graph();
+  const double rho = perron_root(dense_weights(g, ones_weights(g)));
+  WeightDesign d;
+  d.eigenvalue = rho;
+  d.weights = designed_weights(g, kKappa, rho);
+  GraphAnalysisOptions o;
+  const GraphAnalysis first = analyze_graph(g, d, o);
+  EXPECT_EQ(first.leader, 0);  // default: the first node
+  o.leader = "a3";
+  const GraphAnalysis third = analyze_graph(g, d, o);
+  EXPECT_EQ(third.leader, 2);
+  const std::vector<double> pin = {0.0, 0.0, 1.0, 0.0};
+  EXPECT_NEAR(third.pinned.spectral_abscissa,
+              analyze_first_order({&g, d.weights, rho, pin, 1.0}).spectral_abscissa, 1e-14);
+  EXPECT_NE(first.pinned.spectral_abscissa, third.pinned.spectral_abscissa);
+  o.leader = "nobody\n";
+  try {
+    analyze_graph(g, d, o, "edges.csv");
+    ADD_FAILURE() << "unknown leader accepted";
+  } catch (const InputError& e) {
+    EXPECT_EQ(e.file(), "edges.csv");
+    EXPECT_NE(std::string(e.what()).find("leader 'nobody\\x0a' is not an agent"), std::string::npos)
+        << e.what();
+  }
+  o.leader = "";
+  EXPECT_THROW(analyze_graph(g, d, o), InputError);
+  o.leader.reset();
+  o.k_power = -5.0;
+  try {
+    analyze_graph(g, d, o);
+    ADD_FAILURE() << "k_power = -5 accepted";
+  } catch (const InputError& e) {
+    EXPECT_NE(std::string(e.what()).find("k_power (kP) = -5"), std::string::npos) << e.what();
+  }
+  o.k_power = 1.0;
+  o.time_scale = std::numeric_limits<double>::infinity();
+  EXPECT_THROW(analyze_graph(g, d, o), InputError);
+}
+
+// ---- The analyze command (apps/analyze.cc) -----------------------------------------------------
+
+#ifdef PERRON_CLI
+struct CliRun {
+  int code = -1;
+  std::string out, err;
+};
+
+class AnalyzeCli : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    dir_ = std::filesystem::temp_directory_path() /
+           ("perron-analyze-" + std::to_string(::getpid()) + "-" +
+            ::testing::UnitTest::GetInstance()->current_test_info()->name());
+    std::filesystem::remove_all(dir_);
+    std::filesystem::create_directories(dir_);
+  }
+  void TearDown() override { std::filesystem::remove_all(dir_); }
+  std::string file(const std::string& name, const std::string& contents) {
+    const auto p = dir_ / name;
+    std::ofstream(p) << contents;
+    return p.string();
+  }
+  CliRun perron(const std::string& args) {
+    const auto out = dir_ / "stdout.txt", err = dir_ / "stderr.txt";
+    const std::string cmd =
+        std::string(PERRON_CLI) + " " + args + " >" + out.string() + " 2>" + err.string();
+    const int status = std::system(cmd.c_str());
+    CliRun r;
+    r.code = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
+    r.out = read_file(out);
+    r.err = read_file(err);
+    return r;
+  }
+  std::filesystem::path dir_;
+};
+
+const char* kEdges = "source,target\n1,2\n2,3\n3,4\n4,1\n1,3\n";
+const char* kTarget = "node,value\n1,1.12\n2,1.05\n3,1.01\n4,1.1\n";
+const std::string kPaper = std::string(PERRON_SOURCE_DIR) + "/examples/paper_case.toml";
+
+TEST_F(AnalyzeCli, GraphOptionsWithAScenarioAreRefused) {
+  for (const std::string opt : {"--kP -5", "--kE 3", "--time-scale 2", "--gain 1"}) {
+    const CliRun r = perron("analyze " + kPaper + " " + opt);
+    EXPECT_EQ(r.code, 2) << opt << ": " << r.out;
+    EXPECT_EQ(r.err.rfind("perron: error: " + kPaper + ": " + opt + " given with a scenario", 0),
+              0u)
+        << r.err;
+    EXPECT_EQ(std::count(r.err.begin(), r.err.end(), '\n'), 1) << r.err;
+  }
+}
+
+TEST_F(AnalyzeCli, LeaderOption) {
+  const std::string g = file("edges.csv", kEdges), t = file("target.csv", kTarget);
+  const CliRun def = perron("analyze --graph " + g + " --target " + t);
+  ASSERT_EQ(def.code, 0) << def.err;
+  EXPECT_EQ(nlohmann::json::parse(def.out)["pinned"]["leader"], "1");
+  const CliRun three = perron("analyze --graph " + g + " --target " + t + " --leader 3");
+  ASSERT_EQ(three.code, 0) << three.err;
+  const auto j = nlohmann::json::parse(three.out);
+  EXPECT_EQ(j["pinned"]["leader"], "3");
+  EXPECT_EQ(j["pinned"]["stable"], true);
+  const CliRun bad = perron("analyze --graph " + g + " --target " + t + " --leader 9");
+  EXPECT_EQ(bad.code, 2);
+  EXPECT_EQ(bad.err.rfind("perron: error: " + g + ": leader '9' is not an agent", 0), 0u)
+      << bad.err;
+  const CliRun neg = perron("analyze --graph " + g + " --target " + t + " --kP -5");
+  EXPECT_EQ(neg.code, 2);
+  EXPECT_NE(neg.err.find("k_power (kP) = -5"), std::string::npos) << neg.err;
+}
+
+// kE = 1e6 puts the smallest stable kP (sqrt(0.42 kE / T) ~ 205) above the search cap 100:
+// analyze reports the recommendation as infeasible, with the reason, and exits 0.
+TEST_F(AnalyzeCli, RecommendationAboveTheCapIsAValue) {
+  std::string toml(paper_case_toml());
+  const auto at = toml.find("k_energy = 10.0");
+  ASSERT_NE(at, std::string::npos);
+  toml.replace(at, std::string("k_energy = 10.0").size(), "k_energy = 1e6");
+  const CliRun r = perron("analyze " + file("stiff.toml", toml));
+  ASSERT_EQ(r.code, 0) << r.err;
+  const auto j = nlohmann::json::parse(r.out);
+  const auto& rec = j["soc"]["recommended"];
+  EXPECT_EQ(rec["feasible"], false);
+  EXPECT_TRUE(rec["k_power"].is_null());
+  EXPECT_GT(rec["min_power_gain"].get<double>(), 100.0);
+  EXPECT_NE(rec["reason"].get<std::string>().find("exceeds max_power_gain"), std::string::npos);
+  EXPECT_EQ(j["stable"], false);  // kP = 4 is far below it
+  const auto ok = nlohmann::json::parse(perron("analyze " + kPaper).out);
+  EXPECT_EQ(ok["soc"]["recommended"]["feasible"], true);
+  EXPECT_GT(ok["soc"]["recommended"]["k_power"].get<double>(), 0.0);
+}
+
+// Above the dense limit analyze --graph runs Arnoldi: rightmost eigenvalues with converged
+// flags, the gain bound unknown (null) and the verdict of a loop null unless it converged.
+TEST_F(AnalyzeCli, SparsePathAboveTheDenseLimit) {
+  const std::string d = (dir_ / "big").string();
+  ASSERT_EQ(perron("generate --family random --nodes " +
+                   std::to_string(kDenseSpectrumMaxNodes + 500) + " --seed 5 --out " + d)
+                .code,
+            0);
+  const CliRun r = perron("analyze --graph " + d + "/edges.csv --target " + d + "/target.csv");
+  ASSERT_EQ(r.code, 0) << r.err;
+  const auto j = nlohmann::json::parse(r.out);
+  for (const char* loop : {"leaderless", "pinned", "second_order"}) {
+    const auto& l = j[loop];
+    EXPECT_EQ(l["spectrum_complete"], false) << loop;
+    ASSERT_TRUE(l["converged"].is_boolean()) << loop;
+    EXPECT_EQ(l["stable"].is_null(), !l["converged"].get<bool>()) << loop;
+    EXPECT_GE(l["rightmost_eigenvalues"].size(), 6u) << loop;
+  }
+  EXPECT_TRUE(j["second_order"]["gain_bound"].is_null());
+  EXPECT_TRUE(j["second_order"]["condition_holds"].is_null());
+  EXPECT_EQ(j["leaderless"]["structural_zero_modes"], 1);
+  // The rightmost leaderless eigenvalue is the structural 0 (to Arnoldi's accuracy).
+  EXPECT_NEAR(j["leaderless"]["rightmost_eigenvalues"][0][0].get<double>(), 0.0, 1e-8);
+}
+#endif  // PERRON_CLI
 
 }  // namespace
 }  // namespace perron

@@ -33,6 +33,7 @@
 #include "perron/generators.hpp"
 #include "perron/graph.hpp"
 #include "perron/model_stability.hpp"
+#include "perron/perron_root.hpp"
 #include "perron/report.hpp"
 #include "perron/scenario.hpp"
 
@@ -290,9 +291,17 @@ TEST(SecondOrder, RealSpectrumHasZeroBound) {
 
 // ---- Errata of the paper (theory notes), on the 4-agent example ------------------------------
 
+// The library's Perron root of the example graph (perron_root.hpp) against the dense oracle and
+// the theory notes' value; the errata below use the oracle's rho.
 TEST(Errata, ExampleGraphPerronRoot) {
   Graph g = example_graph();
-  EXPECT_NEAR(perron_root(dense_weights(g, ones_weights(g))), 1.2207, 5e-5);
+  const double oracle = perron_root(dense_weights(g, ones_weights(g)));
+  EXPECT_NEAR(oracle, 1.2207, 5e-5);
+  const PerronResult r = ::perron::perron_root(g);
+  EXPECT_TRUE(r.converged);
+  EXPECT_NEAR(r.root, oracle, 1e-10);
+  EXPECT_LE(r.lower_bound, oracle * (1 + 1e-12));
+  EXPECT_GE(r.upper_bound, oracle * (1 - 1e-12));
 }
 
 TEST(Errata, PinningSignOfThePaperDiverges) {

@@ -21,9 +21,9 @@
 namespace perron {
 
 struct ModelStabilityOptions {
-  // Spectra are computed (densely) up to this many agents. Above it none is computed: Arnoldi on
-  // the clustered spectra of large fleets does not converge in useful time (see the report of
-  // docs/ or `perron analyze --graph`, which runs it on request).
+  // Spectra are computed (densely) up to this many agents. Above it none is computed: Arnoldi
+  // takes ~10 s per model at 5000 agents and minutes at 10^4, and on large kP does not converge
+  // at all (`perron analyze --graph` runs it on request, up to 5000 agents).
   NodeIndex dense_max_nodes = kDenseSpectrumMaxNodes;
   // Throws InputError naming the violated constraint (dense_max_nodes >= 0).
   void validate() const;

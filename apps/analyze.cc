@@ -88,7 +88,7 @@ int run_analyze(const AnalyzeArgs& args) {
     if (!args.graph.empty() || !args.target.empty() || !args.leader.empty()) {
       throw InputError("give either SCENARIO.toml or --graph/--target/--leader, not both");
     }
-    // A scenario's gains are its [gains] table, the ones `simulate` runs: analysing others
+    // A scenario's gains are its [control] table, the ones `simulate` runs: analysing others
     // under the scenario's name would report a verdict for a run that does not exist.
     std::vector<std::string> given;
     if (args.kP) given.push_back(fmt::format("--kP {}", *args.kP));
@@ -98,7 +98,7 @@ int run_analyze(const AnalyzeArgs& args) {
     if (!given.empty()) {
       throw InputError(fmt::format("{} given with a scenario: --kP, --kE, --time-scale and --gain "
                                    "apply to --graph only; set the scenario's gains in its "
-                                   "[gains] table",
+                                   "[control] table",
                                    fmt::join(given, ", ")),
                        args.scenario);
     }

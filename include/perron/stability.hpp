@@ -48,7 +48,8 @@ struct LoopSpectrum {
   // dim x dim closed-loop matrix; Arnoldi: at least 3e-11 scale, its tolerance): the rounding
   // error of computed eigenvalues is ~ dim eps ||A||, so a numerically zero extra mode (e.g. a
   // graph that is not strongly connected) is not "stable", while a loop whose norm is dominated
-  // by one large gain (pinning 1e10, slowest mode -1) is.
+  // by one large gain (pinning 1e10, slowest mode -1) is. The dense second-order loop, whose
+  // roots are closed-form in the mu, takes the gain condition instead (see analyze_second_order).
   bool stable = false;
   // Sparse path only: false when Arnoldi did not converge; eigenvalues then holds what did
   // converge, and stable is false (unknown).
@@ -79,8 +80,9 @@ struct SecondOrderAnalysis {
   std::optional<double> min_power_gain;  // sqrt(gain_bound kE / T): the smallest stable kP
 };
 
-// Dense: closed-form roots from the eigenvalues of -L. If -L has a second (numerically) zero
-// eigenvalue (graph not strongly connected) gain_bound is +inf and condition_holds false.
+// Dense: closed-form roots from the eigenvalues of -L; stable = condition_holds (the theorem
+// above) and abscissa < 0. If -L has a second (numerically) zero eigenvalue (graph not strongly
+// connected) gain_bound is +inf and condition_holds false.
 // Sparse: Arnoldi on the 2n x 2n operator with the structural double 0 deflated (reported as two
 // exact zeros); it does not converge when the rightmost roots crowd near -kE/(T kP) (large kP),
 // and then says so (converged = false, stable = false).

@@ -36,6 +36,7 @@
 
 #include "perron/closed_loop.hpp"
 #include "perron/model_stability.hpp"
+#include "rapidcheck_support.hpp"
 #include "test_support.hpp"
 
 namespace perron {
@@ -132,28 +133,9 @@ void reported_spectra_equal_jacobian_spectrum() {
   RC_ASSERT(distance < 1e-6 * scale);
 }
 
-// RC_GTEST_PROP draws its seed at random unless RC_PARAMS is set; the suite seeds every RNG,
-// so the property runs with a fixed seed and case count (a failure still shrinks and prints
-// the smallest counterexample, and reproduces on every run).
-template <typename Testable>
-void check_seeded(Testable&& testable, std::uint64_t seed, int cases) {
-  const auto* info = ::testing::UnitTest::GetInstance()->current_test_info();
-  rc::detail::TestMetadata metadata;
-  metadata.id = std::string(info->test_suite_name()) + "/" + info->name();
-  metadata.description = info->name();
-  rc::detail::TestParams params;
-  params.seed = seed;
-  params.maxSuccess = cases;
-  const auto result = rc::detail::checkTestable(std::forward<Testable>(testable), metadata, params);
-  if (!result.template is<rc::detail::SuccessResult>()) {
-    std::ostringstream out;
-    rc::detail::printResultMessage(result, out);
-    FAIL() << out.str();
-  }
-}
-
 TEST(AnalysisLaw, ReportedSpectraAreTheJacobianSpectrumOfTheSimulatedLaw) {
-  check_seeded(&reported_spectra_equal_jacobian_spectrum, 0x5eed8ULL, 200);
+  // Seeded: a failure shrinks, prints the smallest counterexample and reproduces on every run.
+  testing::check_property(&reported_spectra_equal_jacobian_spectrum, 0x5eed8ULL, 200);
 }
 
 }  // namespace

@@ -71,7 +71,7 @@ inline double energy_deviation(const AgentParameters& a, const ControlGains& g, 
 // What the agent transmits, from its own measurement.
 inline AgentMessage make_message(const AgentParameters& a, const ControlGains& g,
                                  const Measurement& m) {
-  return {m.v, m.q, m.p, energy_deviation(a, g, m.soc)};
+  return {m.v, m.q, m.p, energy_deviation(a, g, m.soc), MessageStamp{}};
 }
 
 // The secondary loops: the rates of the set points from the agent's measurement and the

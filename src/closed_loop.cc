@@ -21,14 +21,6 @@ namespace perron {
 
 namespace {
 
-std::string num(double x) { return fmt::format("{}", x); }
-
-void require_positive(double value, const std::string& what) {
-  if (!std::isfinite(value) || value <= 0.0) {
-    throw InputError(what + " must be finite and > 0, got " + num(value));
-  }
-}
-
 std::vector<double> scaled(const WeightDesign& d) {
   std::vector<double> out(d.weights.size());
   for (std::size_t k = 0; k < out.size(); ++k) out[k] = d.weights[k] / d.eigenvalue;
@@ -44,7 +36,7 @@ void validate_gains(const ControlGains& g) {
   require_positive(g.k_energy, "control.k_energy");
   require_positive(g.time_scale, "control.time_scale");
   if (!std::isfinite(g.soc_reference)) {
-    throw InputError("control.soc_reference must be finite, got " + num(g.soc_reference));
+    throw InputError("control.soc_reference must be finite, got " + format_number(g.soc_reference));
   }
 }
 
@@ -66,7 +58,8 @@ void validate_agents(const Graph& graph, const std::vector<AgentParameters>& age
     if (!positive(a.droop_q)) require_positive(a.droop_q, who() + "droop_q");
     if (!positive(a.inv_capacity)) require_positive(a.inv_capacity, who() + "inv_capacity");
     if (!std::isfinite(a.pinning_gain) || a.pinning_gain < 0.0) {
-      throw InputError(who() + "pinning_gain must be finite and >= 0, got " + num(a.pinning_gain));
+      throw InputError(who() + "pinning_gain must be finite and >= 0, got " +
+                       format_number(a.pinning_gain));
     }
     if (!std::isfinite(a.reference)) throw InputError(who() + "reference must be finite");
     any_leader = any_leader || a.pinning_gain > 0.0;

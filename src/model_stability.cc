@@ -12,15 +12,7 @@
 
 namespace perron {
 
-namespace {
-
-void require_positive(double x, const char* name) {
-  if (!std::isfinite(x) || !(x > 0.0)) {
-    throw InputError(fmt::format("{} = {} must be finite and > 0", name, x));
-  }
-}
-
-}  // namespace
+namespace {}  // namespace
 
 void ModelStabilityOptions::validate() const {
   if (dense_max_nodes < 0) {

@@ -21,7 +21,6 @@ namespace perron {
 namespace {
 
 // Shortest text that reads back to the same double (fmt's default for doubles).
-std::string num(double v) { return fmt::format("{}", v); }
 
 int line_of(const toml::node& node) { return static_cast<int>(node.source().begin.line); }
 
@@ -74,7 +73,7 @@ class TableReader {
   double positive(std::string_view key, double fallback) const {
     const double v = number(key, fallback);
     if (v <= 0.0)
-      fail(*node_or_table(key), "'" + std::string(key) + "' must be > 0, got " + num(v));
+      fail(*node_or_table(key), "'" + std::string(key) + "' must be > 0, got " + format_number(v));
     return v;
   }
   std::optional<std::string> string(std::string_view key) const {
@@ -277,8 +276,9 @@ std::vector<AgentSpec> parse_agents_csv(std::string_view text, const std::string
     a.line = line;
     auto positive = [&](double v, const char* what) {
       if (v <= 0.0)
-        throw InputError(std::string(what) + " of agent '" + a.id + "' must be > 0, got " + num(v),
-                         file, line);
+        throw InputError(
+            std::string(what) + " of agent '" + a.id + "' must be > 0, got " + format_number(v),
+            file, line);
       return v;
     };
     a.parameters.kappa = positive(values[0], "kappa");
@@ -477,7 +477,8 @@ Scenario parse_scenario(std::string_view text, const std::string& file) {
     e.time = r.required_number("time");
     if (e.time < 0.0 || e.time > s.duration)
       r.fail(*r.node_or_table("time"),
-             "'time' must be in [0, duration = " + num(s.duration) + "], got " + num(e.time));
+             "'time' must be in [0, duration = " + format_number(s.duration) + "], got " +
+                 format_number(e.time));
     const std::string kind = r.string("kind").value_or("");
     if (kind == "load") {
       r.allow_only({"time", "kind", "agent", "dP", "dQ"});
@@ -533,7 +534,7 @@ namespace {
 // added where that form would read as a TOML integer ("60" -> "60.0"). Scenario values are
 // finite (the reader refuses others), so "inf"/"nan" never occur.
 std::string toml_number(double v) {
-  std::string text = num(v);
+  std::string text = format_number(v);
   if (text.find_first_of(".eE") == std::string::npos) text += ".0";
   return text;
 }

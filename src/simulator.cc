@@ -37,9 +37,6 @@ const std::map<std::string, ARKODE_ERKTableID>& erk_tables() {
   return tables;
 }
 
-// Shortest round-trip form (fmt's default for doubles).
-std::string num(double x) { return fmt::format("{}", x); }
-
 // A buffer of doubles on 2 MB boundaries, advised to use transparent huge pages when large:
 // the structured RHS gathers one 32-byte message per link from it at random, and with 4 KB
 // pages most of those gathers would also miss the TLB at 10^6 agents.
@@ -193,25 +190,28 @@ void SolverOptions::validate() const {
 
 void SimulationOptions::validate(NodeIndex num_agents) const {
   if (!std::isfinite(duration) || duration <= 0.0) {
-    throw InputError("duration must be finite and > 0, got " + num(duration));
+    throw InputError("duration must be finite and > 0, got " + format_number(duration));
   }
   if (!std::isfinite(output_interval) || output_interval <= 0.0 || output_interval > duration) {
-    throw InputError("output_interval must be in (0, duration], got " + num(output_interval));
+    throw InputError("output_interval must be in (0, duration], got " +
+                     format_number(output_interval));
   }
   if (duration / output_interval > kMaxOutputSamples) {
     throw InputError(fmt::format("duration / output_interval = {} exceeds {} output samples",
                                  duration / output_interval, kMaxOutputSamples));
   }
   if (!std::isfinite(settling_tolerance) || settling_tolerance <= 0.0) {
-    throw InputError("settling_tolerance must be finite and > 0, got " + num(settling_tolerance));
+    throw InputError("settling_tolerance must be finite and > 0, got " +
+                     format_number(settling_tolerance));
   }
   if (!std::isfinite(divergence_limit) || divergence_limit <= 0.0) {
-    throw InputError("divergence_limit must be finite and > 0, got " + num(divergence_limit));
+    throw InputError("divergence_limit must be finite and > 0, got " +
+                     format_number(divergence_limit));
   }
   solver.validate();
   for (const Event& e : events) {
     if (!std::isfinite(e.time) || e.time < 0.0 || e.time > duration) {
-      throw InputError("event time must be in [0, duration], got " + num(e.time));
+      throw InputError("event time must be in [0, duration], got " + format_number(e.time));
     }
     if (e.agent < -1 || e.agent >= num_agents) throw InputError("event agent index out of range");
     if (e.kind == EventKind::kLoad && e.agent < 0) throw InputError("a load event needs an agent");
@@ -621,8 +621,8 @@ SimulationResult simulate(const ClosedLoopModel& model, std::span<const double> 
     const StateScan scan = scan_state(model, x, target);
     if (!scan.finite || scan.max_abs > options.divergence_limit) {
       result.diverged = true;
-      result.failure = "state diverged (max |x| = " + num(scan.max_abs) + " > " +
-                       num(options.divergence_limit) + ") at t = " + num(t);
+      result.failure = "state diverged (max |x| = " + format_number(scan.max_abs) + " > " +
+                       format_number(options.divergence_limit) + ") at t = " + format_number(t);
       break;
     }
     record(t, scan);

@@ -39,19 +39,6 @@ constexpr double kStableMargin = 100.0;
 constexpr double kArnoldiTolerance = 1e-11;
 constexpr int kArnoldiMaxIterations = 1000;
 
-std::string fmt_double(double x) {
-  std::ostringstream os;
-  os.precision(17);
-  os << x;
-  return os.str();
-}
-
-void require_positive(double x, const std::string& name) {
-  if (!std::isfinite(x) || !(x > 0.0)) {
-    throw InputError(name + " = " + fmt_double(x) + " must be finite and > 0");
-  }
-}
-
 // Checks the graph, the per-link weights and lambda shared by both loops.
 void validate_weights(const Graph* graph, std::span<const double> weights, double eigenvalue,
                       const char* loop) {
@@ -69,7 +56,7 @@ void validate_weights(const Graph* graph, std::span<const double> weights, doubl
       if (!std::isfinite(w) || !(w > 0.0)) {
         throw InputError(std::string(loop) + ": weight of link " +
                          graph->id(nbrs[static_cast<std::size_t>(k)]) + " -> " + graph->id(i) +
-                         " = " + fmt_double(w) + " must be finite and > 0");
+                         " = " + format_number(w) + " must be finite and > 0");
       }
     }
   }
@@ -139,11 +126,11 @@ std::size_t index_closest_to_zero(const std::vector<cd>& ev) {
 }
 
 [[noreturn]] void throw_not_perron_root(double eigenvalue, cd nearest, const char* loop) {
-  throw InputError(std::string(loop) + ": eigenvalue (lambda) = " + fmt_double(eigenvalue) +
+  throw InputError(std::string(loop) + ": eigenvalue (lambda) = " + format_number(eigenvalue) +
                    " is not the Perron root of the weights: W/lambda - I has no zero eigenvalue "
                    "(nearest " +
-                   fmt_double(nearest.real()) + (nearest.imag() < 0 ? " - " : " + ") +
-                   fmt_double(std::abs(nearest.imag())) + "i)");
+                   format_number(nearest.real()) + (nearest.imag() < 0 ? " - " : " + ") +
+                   format_number(std::abs(nearest.imag())) + "i)");
 }
 
 void sort_rightmost_first(std::vector<cd>& ev) {
@@ -315,7 +302,7 @@ LoopSpectrum analyze_first_order(const FirstOrderLoop& loop) {
       // b_i < 0 is the paper's sign error (+ k b (V - kappa V^r)): it makes the loop unstable.
       if (!std::isfinite(b) || b < 0.0) {
         throw InputError(std::string(kName) + ": pinning gain of agent " +
-                         g.id(static_cast<NodeIndex>(i)) + " = " + fmt_double(b) +
+                         g.id(static_cast<NodeIndex>(i)) + " = " + format_number(b) +
                          " must be finite and >= 0");
       }
       if (b > 0.0) leaderless = false;
@@ -530,7 +517,7 @@ GainRecommendation recommend_power_gain(const SecondOrderLoop& loop, double marg
   constexpr const char* kName = "recommend_power_gain";
   validate_second_order(loop);
   if (!std::isfinite(margin) || margin < 0.0) {
-    throw InputError(std::string(kName) + ": margin = " + fmt_double(margin) +
+    throw InputError(std::string(kName) + ": margin = " + format_number(margin) +
                      " must be finite and >= 0");
   }
   require_positive(max_power_gain, std::string(kName) + ": max_power_gain");
@@ -559,9 +546,9 @@ GainRecommendation recommend_power_gain(const SecondOrderLoop& loop, double marg
   if (!(lo > 0.0)) lo = std::min(1e-3, 1e-3 * max_power_gain);  // all mu real: any kP > 0 works
   const double hi = max_power_gain;
   if (!(lo <= hi)) {
-    rec.reason = "the smallest admissible power gain " + fmt_double(lo) +
-                 " (= sqrt(bound kE / T) (1 + margin), bound " + fmt_double(bound) +
-                 ") exceeds max_power_gain = " + fmt_double(hi);
+    rec.reason = "the smallest admissible power gain " + format_number(lo) +
+                 " (= sqrt(bound kE / T) (1 + margin), bound " + format_number(bound) +
+                 ") exceeds max_power_gain = " + format_number(hi);
     return rec;
   }
 

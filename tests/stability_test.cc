@@ -829,7 +829,7 @@ TEST(GraphAnalysis, LeaderIsAnOptionValidatedByName) {
     analyze_graph(g, d, o);
     ADD_FAILURE() << "k_power = -5 accepted";
   } catch (const InputError& e) {
-    EXPECT_NE(std::string(e.what()).find("k_power (kP) = -5"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("k_power (kP) must be finite and > 0, got -5"), std::string::npos) << e.what();
   }
   o.k_power = 1.0;
   o.time_scale = std::numeric_limits<double>::infinity();
@@ -904,7 +904,7 @@ TEST_F(AnalyzeCli, LeaderOption) {
       << bad.err;
   const CliRun neg = perron("analyze --graph " + g + " --target " + t + " --kP -5");
   EXPECT_EQ(neg.code, 2);
-  EXPECT_NE(neg.err.find("k_power (kP) = -5"), std::string::npos) << neg.err;
+  EXPECT_NE(neg.err.find("k_power (kP) must be finite and > 0, got -5"), std::string::npos) << neg.err;
 }
 
 // kE = 1e6 puts the smallest stable kP (sqrt(0.42 kE / T) ~ 205) above the search cap 100:

@@ -4,6 +4,8 @@
 // (file and line omitted where they have no meaning) and exits with code 2.
 // Numerical outcomes (not converged, unstable) are never exceptions: they are values in the
 // result objects of the functions that compute them.
+#include <charconv>
+#include <cmath>
 #include <cstdio>
 #include <stdexcept>
 #include <string>
@@ -68,6 +70,21 @@ inline std::string printable(std::string_view text) {
     }
   }
   return out;
+}
+
+// The shortest decimal form that reads back to the same double ("0.1", "1e-320", "inf").
+inline std::string format_number(double value) {
+  char buf[32];
+  const auto result = std::to_chars(buf, buf + sizeof buf, value);
+  return std::string(buf, result.ptr);
+}
+
+// The one check (and message shape) for a parameter that must be a finite positive number:
+// throws InputError("WHAT must be finite and > 0, got VALUE").
+inline void require_positive(double value, std::string_view what) {
+  if (!std::isfinite(value) || !(value > 0.0)) {
+    throw InputError(std::string(what) + " must be finite and > 0, got " + format_number(value));
+  }
 }
 
 }  // namespace perron

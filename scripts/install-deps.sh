@@ -3,7 +3,7 @@
 set -euo pipefail
 packages=(
   build-essential cmake git
-  libeigen3-dev libspectra-dev libsundials-dev libtomlplusplus-dev nlohmann-json3-dev
+  libeigen3-dev libspectra-dev libsundials-dev libsuitesparse-dev libtomlplusplus-dev nlohmann-json3-dev
   libcli11-dev libfmt-dev libgtest-dev librapidcheck-dev libbenchmark-dev
   python3 python3-matplotlib python3-numpy python3-scipy python3-networkx
 )

@@ -1,0 +1,85 @@
+// perron powerflow: the steady state of a network on its own (grid-connected: the slack bus is
+// the stiff source at the point of common coupling). Prints the JSON contract of issue 7 in SI
+// units (V, W, var, Hz). A power flow that does not converge is a result ("converged": false
+// with the reason, exit 0); bad input is an InputError (exit 2).
+#include "perron/network/powerflow.hpp"
+
+#include <fmt/core.h>
+
+#include <memory>
+#include <optional>
+#include <string>
+
+#include "cli.hpp"
+#include "perron/error.hpp"
+#include "perron/network/matpower.hpp"
+
+namespace perron::cli {
+
+namespace {
+
+using nlohmann::json;
+
+struct PowerFlowArgs {
+  std::string input;
+  std::string units;  // empty: not declared
+  std::string format = "json";
+  double frequency_hz = 60.0;
+};
+
+int run_powerflow(const PowerFlowArgs& args) {
+  const bool matpower =
+      args.input.size() >= 2 && args.input.compare(args.input.size() - 2, 2, ".m") == 0;
+  if (!matpower) {
+    throw InputError(
+        "powerflow reads MATPOWER case files (.m); scenario networks are not yet "
+        "supported",
+        args.input);
+  }
+  network::MatpowerOptions options;
+  if (!args.units.empty()) options.units = network::parse_matpower_units(args.units);
+  options.frequency_hz = args.frequency_hz;
+  const network::Network net = network::read_matpower(args.input, options);
+  const network::PowerFlowResult r = network::solve_power_flow(net);
+  json buses = json::array();
+  for (const auto& b : r.buses) {
+    buses.push_back({{"id", b.id},
+                     {"vm", finite_or_null(b.vm)},
+                     {"vm_pu", finite_or_null(b.vm_pu)},
+                     {"va_deg", finite_or_null(b.va_deg)}});
+  }
+  const auto pq = [&](const network::PowerPQ& s) {
+    return r.converged ? json{{"p", finite_or_null(s.p)}, {"q", finite_or_null(s.q)}} : json();
+  };
+  json j = {{"converged", r.converged},
+            {"iterations", r.iterations},
+            {"mode", "grid-connected"},
+            {"frequency_hz", net.frequency_hz()},
+            {"buses", buses},
+            {"inverters", json::array()},
+            {"losses", pq(r.losses)},
+            {"slack", pq(r.slack)},
+            {"max_mismatch_pu", r.converged ? finite_or_null(r.max_mismatch) : json()}};
+  if (!r.converged) j["reason"] = r.reason;
+  write_stdout(j.dump(2) + "\n");
+  return 0;
+}
+
+}  // namespace
+
+Runner add_powerflow(CLI::App& app) {
+  auto args = std::make_shared<PowerFlowArgs>();
+  auto* cmd = app.add_subcommand(
+      "powerflow", "Steady state (AC power flow) of a network: MATPOWER case file (.m)");
+  cmd->add_option("case", args->input, "MATPOWER case file (.m)")->required();
+  cmd->add_option("--units", args->units,
+                  "Units of the case file's data: pu (MATPOWER's) or ohm-kw (r, x in ohm, "
+                  "loads in kW/kvar, as case33bw.m); required if the file converts units in code")
+      ->check(CLI::IsMember({"pu", "ohm-kw"}));
+  cmd->add_option("--format", args->format, "Output format")->check(CLI::IsMember({"json"}));
+  cmd->add_option("--frequency", args->frequency_hz,
+                  "Nominal frequency, Hz (MATPOWER files carry none; default 60)");
+  return [cmd, args]() { return *cmd ? run_powerflow(*args) : -1; };
+}
+
+}  // namespace perron::cli

@@ -1,0 +1,104 @@
+#pragma once
+// The AC network model (quasi-stationary phasors): buses, lines R + jX with an optional total
+// shunt susceptance B (pi model, B/2 at each end), loads, and a slack bus (the stiff source at
+// the point of common coupling) for grid-connected mode.
+//
+// Everything is stored in per unit on one power base (base_mva) and each bus's voltage base
+// (base_kv, line-to-line), so that the power flow works in p.u. and the front ends convert to
+// volts and watts at the edge:
+//     V[V] = vm_pu * 1e3 * base_kv,   S[W, var] = S_pu * 1e6 * base_mva.
+//
+// Loads follow the ZIP model on the load's nominal power S0 = p + jq (p.u. at |V| = 1):
+//     P(V) = p (z_p V^2 + i_p V + c_p),    Q(V) = q (z_q V^2 + i_q V + c_q),
+// with z + i + c = 1 for each of P and Q; constant power is (0, 0, 1), constant impedance
+// (1, 0, 0). A shunt admittance G + jB at a bus is the constant-impedance load p = G, q = -B.
+//
+// A Network is built from a NetworkSpec and validated once, then never changes: every
+// consumer (the power flow, the network plant) can rely on its invariants (ids unique, lines
+// between distinct known buses with positive impedance, every bus reached from the slack).
+// Errors name the offending bus or line and, where the data came from a file, FILE:LINE.
+#include <string>
+#include <unordered_map>
+#include <vector>
+
+namespace perron::network {
+
+// Where an item came from: file and 1-based line (empty/0 when built in code).
+struct SourceLocation {
+  std::string file;
+  int line = 0;
+};
+
+struct Bus {
+  std::string id;
+  double base_kv = 0.0;  // line-to-line voltage base, kV
+  SourceLocation where;
+};
+
+// A line between buses `from` and `to` (indices into the bus list), series impedance r + jx and
+// total shunt susceptance b (split b/2 at each end), all p.u. on the network's bases.
+struct Line {
+  int from = -1, to = -1;
+  double r = 0.0, x = 0.0, b = 0.0;
+  SourceLocation where;
+};
+
+enum class LoadModel { kPower, kImpedance, kZip };
+
+// Fractions of the ZIP model (constant impedance, constant current, constant power).
+struct ZipFractions {
+  double z = 0.0, i = 0.0, p = 1.0;
+};
+
+struct Load {
+  int bus = -1;
+  double p = 0.0, q = 0.0;  // nominal consumption at |V| = 1 p.u., p.u.
+  LoadModel model = LoadModel::kPower;
+  ZipFractions zip_p, zip_q;  // used for kZip; set by the model otherwise
+  SourceLocation where;
+};
+
+enum class NetworkMode { kGridConnected, kIslanded };
+
+// The plain data a Network is built from (readers fill it in).
+struct NetworkSpec {
+  std::vector<Bus> buses;
+  std::vector<Line> lines;
+  std::vector<Load> loads;
+  NetworkMode mode = NetworkMode::kGridConnected;
+  int slack = -1;             // index of the slack bus (grid-connected mode)
+  double slack_vm = 1.0;      // slack voltage magnitude, p.u.
+  double slack_va_deg = 0.0;  // slack voltage angle, degrees
+  double base_mva = 1.0;      // power base, MVA
+  double frequency_hz = 60.0;
+  std::string source;  // file the network was read from (for messages), may be empty
+};
+
+class Network {
+ public:
+  // Validates `spec` (InputError naming the bus/line and its FILE:LINE otherwise).
+  explicit Network(NetworkSpec spec);
+
+  const std::vector<Bus>& buses() const { return spec_.buses; }
+  const std::vector<Line>& lines() const { return spec_.lines; }
+  const std::vector<Load>& loads() const { return spec_.loads; }
+  int num_buses() const { return static_cast<int>(spec_.buses.size()); }
+  NetworkMode mode() const { return spec_.mode; }
+  int slack() const { return spec_.slack; }
+  double slack_vm() const { return spec_.slack_vm; }
+  double slack_va_deg() const { return spec_.slack_va_deg; }
+  double base_mva() const { return spec_.base_mva; }
+  double frequency_hz() const { return spec_.frequency_hz; }
+  const std::string& source() const { return spec_.source; }
+  // Index of bus `id`, or -1.
+  int find_bus(const std::string& id) const;
+  // The ZIP fractions a load actually uses (its model's, or its own for kZip).
+  static ZipFractions p_fractions(const Load& load);
+  static ZipFractions q_fractions(const Load& load);
+
+ private:
+  NetworkSpec spec_;
+  std::unordered_map<std::string, int> index_;
+};
+
+}  // namespace perron::network

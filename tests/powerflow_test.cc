@@ -448,3 +448,55 @@ TEST(PowerFlowCli, MalformedCaseIsOneLineWithFileAndLine) {
 
 }  // namespace
 }  // namespace perron::network
+
+namespace perron::network {
+namespace {
+
+// Robustness: any edit of a valid case file is read into a valid Network or refused with an
+// InputError carrying the file name; never a crash, another exception, or a non-finite value.
+TEST(MatpowerReader, MutatedFilesAreReadOrRefusedCleanly) {
+  std::ifstream in(std::string(PERRON_SOURCE_DIR) + "/examples/network/case33bw.m");
+  const std::string text((std::istreambuf_iterator<char>(in)), {});
+  ASSERT_GT(text.size(), 1000u);
+  std::mt19937_64 rng(77);
+  const std::string alphabet = "0123456789.-+eE;,[]%'\n\t ...abcInf=(){}\x01\x7f";
+  int read = 0, refused = 0;
+  for (int trial = 0; trial < 400; ++trial) {
+    std::string s = text;
+    const int edits = 1 + static_cast<int>(rng() % 4);
+    for (int k = 0; k < edits; ++k) {
+      const std::size_t at = rng() % s.size();
+      switch (rng() % 3) {
+        case 0:
+          s[at] = alphabet[rng() % alphabet.size()];
+          break;
+        case 1:
+          s.erase(at, 1 + rng() % 8);
+          break;
+        default:
+          s.insert(at, 1, alphabet[rng() % alphabet.size()]);
+          break;
+      }
+    }
+    try {
+      const Network net = parse_matpower(s, "m.m", ohm_kw());
+      ++read;
+      for (const Line& l : net.lines()) {
+        ASSERT_TRUE(std::isfinite(l.r) && std::isfinite(l.x) && std::isfinite(l.b));
+      }
+      const PowerFlowResult r = solve_power_flow(net);
+      for (const BusVoltage& b : r.buses) ASSERT_TRUE(std::isfinite(b.vm_pu));
+    } catch (const InputError& e) {
+      ++refused;
+      EXPECT_EQ(e.file(), "m.m");
+      const std::string what = e.what();
+      EXPECT_EQ(what.find('\n'), std::string::npos) << what;
+      EXPECT_EQ(what.find('\x01'), std::string::npos) << what;
+    }
+  }
+  EXPECT_GT(read, 0);
+  EXPECT_GT(refused, 0);
+}
+
+}  // namespace
+}  // namespace perron::network

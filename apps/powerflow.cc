@@ -48,18 +48,27 @@ int run_powerflow(const PowerFlowArgs& args) {
                      {"vm_pu", finite_or_null(b.vm_pu)},
                      {"va_deg", finite_or_null(b.va_deg)}});
   }
+  json inverters = json::array();
+  for (const auto& v : r.inverters) {
+    inverters.push_back({{"agent", v.agent},
+                         {"bus", v.bus},
+                         {"p", finite_or_null(v.p)},
+                         {"q", finite_or_null(v.q)},
+                         {"internal_voltage", finite_or_null(v.internal_voltage)}});
+  }
   const auto pq = [&](const network::PowerPQ& s) {
     return r.converged ? json{{"p", finite_or_null(s.p)}, {"q", finite_or_null(s.q)}} : json();
   };
+  const bool grid = net.mode() == network::NetworkMode::kGridConnected;
   json j = {{"converged", r.converged},
             {"iterations", r.iterations},
-            {"mode", "grid-connected"},
-            {"frequency_hz", net.frequency_hz()},
+            {"mode", grid ? "grid-connected" : "islanded"},
+            {"frequency_hz", r.converged ? finite_or_null(r.frequency_hz) : json()},
             {"buses", buses},
-            {"inverters", json::array()},
+            {"inverters", inverters},
             {"losses", pq(r.losses)},
-            {"slack", pq(r.slack)},
             {"max_mismatch_pu", r.converged ? finite_or_null(r.max_mismatch) : json()}};
+  if (grid) j["slack"] = pq(r.slack);
   if (!r.converged) j["reason"] = r.reason;
   write_stdout(j.dump(2) + "\n");
   return 0;

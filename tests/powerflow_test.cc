@@ -18,6 +18,7 @@
 #include <fstream>
 #include <iterator>
 #include <numbers>
+#include <numeric>
 #include <random>
 #include <set>
 #include <string>
@@ -284,38 +285,44 @@ void expect_solves_network(const Network& net, const PowerFlowResult& r, double 
   EXPECT_GT(r.losses_pu.p, 0.0);  // resistive lines dissipate
 }
 
+// The CSR Jacobian against central differences of the residual, at a random point near the
+// flat start (so that every term counts); entries outside the pattern must be zero as well.
+void expect_jacobian_matches_differences(const Network& net, std::mt19937_64& rng) {
+  const PowerFlowEquations eqs(net);
+  const int m = eqs.size();
+  std::vector<double> x = eqs.initial_guess();
+  std::uniform_real_distribution<double> d(-0.1, 0.1);
+  for (double& xi : x) xi += d(rng);
+  std::vector<double> values(eqs.columns().size());
+  eqs.jacobian_values(x.data(), values.data());
+  std::vector<double> dense(static_cast<std::size_t>(m * m), 0.0);
+  for (int r = 0; r < m; ++r) {
+    ASSERT_TRUE(std::is_sorted(eqs.columns().begin() + eqs.row_offsets()[r],
+                               eqs.columns().begin() + eqs.row_offsets()[r + 1]));
+    for (long k = eqs.row_offsets()[r]; k < eqs.row_offsets()[r + 1]; ++k) {
+      dense[r * m + eqs.columns()[k]] = values[k];
+    }
+  }
+  std::vector<double> fp(m), fm(m);
+  const double h = 1e-6;
+  for (int c = 0; c < m; ++c) {
+    std::vector<double> xp = x, xm = x;
+    xp[c] += h;
+    xm[c] -= h;
+    eqs.residual(xp.data(), fp.data());
+    eqs.residual(xm.data(), fm.data());
+    for (int r = 0; r < m; ++r) {
+      const double fd = (fp[r] - fm[r]) / (2 * h);
+      EXPECT_NEAR(dense[r * m + c], fd, 1e-7 * (1.0 + std::abs(fd))) << "row " << r << " col " << c;
+    }
+  }
+}
+
 TEST(PowerFlow, JacobianMatchesFiniteDifferences) {
   std::mt19937_64 rng(11);
   for (int trial = 0; trial < 5; ++trial) {
-    const Network net(random_feeder(6 + 3 * trial, trial, rng));
-    const PowerFlowEquations eqs(net);
-    const int m = eqs.size();
-    std::vector<double> x = eqs.initial_guess();
-    std::uniform_real_distribution<double> d(-0.1, 0.1);
-    for (double& xi : x) xi += d(rng);  // away from the flat start, so that every term counts
-    std::vector<double> values(eqs.columns().size());
-    eqs.jacobian_values(x.data(), values.data());
-    std::vector<double> dense(static_cast<std::size_t>(m * m), 0.0);
-    for (int r = 0; r < m; ++r) {
-      for (long k = eqs.row_offsets()[r]; k < eqs.row_offsets()[r + 1]; ++k) {
-        dense[r * m + eqs.columns()[k]] = values[k];
-      }
-    }
-    std::vector<double> fp(m), fm(m);
-    const double h = 1e-6;
-    for (int c = 0; c < m; ++c) {
-      std::vector<double> xp = x, xm = x;
-      xp[c] += h;
-      xm[c] -= h;
-      eqs.residual(xp.data(), fp.data());
-      eqs.residual(xm.data(), fm.data());
-      for (int r = 0; r < m; ++r) {
-        const double fd = (fp[r] - fm[r]) / (2 * h);
-        // Entries outside the pattern must be zero in the finite differences as well.
-        EXPECT_NEAR(dense[r * m + c], fd, 1e-7 * (1.0 + std::abs(fd)))
-            << "trial " << trial << " row " << r << " col " << c;
-      }
-    }
+    SCOPED_TRACE("trial " + std::to_string(trial));
+    expect_jacobian_matches_differences(Network(random_feeder(6 + 3 * trial, trial, rng)), rng);
   }
 }
 
@@ -496,6 +503,184 @@ TEST(MatpowerReader, MutatedFilesAreReadOrRefusedCleanly) {
   }
   EXPECT_GT(read, 0);
   EXPECT_GT(refused, 0);
+}
+
+}  // namespace
+}  // namespace perron::network
+
+namespace perron::network {
+namespace {
+
+// A random feeder with `k` droop inverters at distinct random buses; islanded unless `grid`.
+NetworkSpec random_with_inverters(int n, int extra, int k, bool grid, std::mt19937_64& rng) {
+  NetworkSpec s = random_feeder(n, extra, rng);
+  std::uniform_real_distribution<double> zc(0.005, 0.03), mp(0.005, 0.05), nq(0.01, 0.1),
+      ps(0.0, 0.02), vs(1.0, 1.05), qs(-0.01, 0.01);
+  std::vector<int> buses(static_cast<std::size_t>(n));
+  std::iota(buses.begin(), buses.end(), 0);
+  std::shuffle(buses.begin(), buses.end(), rng);
+  for (int j = 0; j < k; ++j) {
+    Inverter v;
+    v.agent = "B" + std::to_string(j + 1);
+    v.bus = buses[j];
+    v.r = zc(rng);
+    v.x = zc(rng);
+    v.droop_p = mp(rng);
+    v.droop_q = nq(rng);
+    v.p_set = ps(rng);
+    v.q_set = qs(rng);
+    v.v_set = vs(rng);
+    s.inverters.push_back(v);
+  }
+  if (!grid) {
+    s.mode = NetworkMode::kIslanded;
+    s.slack = -1;
+  }
+  return s;
+}
+
+// Checks a converged result against the droop and network equations, written out here in
+// complex form from the reported bus voltages and EMFs: every bus balances, every inverter
+// delivers what is reported, sits on both of its droop lines at the one frequency, and the
+// inverters (and slack) supply the loads plus the losses.
+void expect_solves_droop_network(const Network& net, const PowerFlowResult& r, double tol) {
+  ASSERT_TRUE(r.converged) << r.reason;
+  const int nb = net.num_buses();
+  ASSERT_EQ(r.inverters.size(), net.inverters().size());
+  std::vector<cd> v(static_cast<std::size_t>(nb));
+  for (int i = 0; i < nb; ++i) {
+    v[i] = std::polar(r.buses[i].vm_pu, r.buses[i].va_deg * std::numbers::pi / 180.0);
+  }
+  std::vector<cd> current(static_cast<std::size_t>(nb), 0.0);  // into the network at each bus
+  cd losses = 0.0;
+  for (const Line& l : net.lines()) {
+    const cd y = 1.0 / cd(l.r, l.x), hb(0.0, l.b / 2);
+    const cd i_from = y * (v[l.from] - v[l.to]) + hb * v[l.from];
+    const cd i_to = y * (v[l.to] - v[l.from]) + hb * v[l.to];
+    current[l.from] += i_from;
+    current[l.to] += i_to;
+    losses += v[l.from] * std::conj(i_from) + v[l.to] * std::conj(i_to);
+  }
+  cd generated = 0.0;
+  const bool islanded = net.mode() == NetworkMode::kIslanded;
+  for (std::size_t j = 0; j < net.inverters().size(); ++j) {
+    const Inverter& inv = net.inverters()[j];
+    const InverterOutput& out = r.inverters[j];
+    const cd e =
+        std::polar(out.internal_voltage_pu, out.internal_angle_deg * std::numbers::pi / 180);
+    const cd i_out = (e - v[inv.bus]) / cd(inv.r, inv.x);  // from the EMF into the bus
+    current[inv.bus] -= i_out;
+    const cd s = e * std::conj(i_out);
+    losses += s - v[inv.bus] * std::conj(i_out);
+    generated += s;
+    EXPECT_NEAR(out.p_pu, s.real(), tol);
+    EXPECT_NEAR(out.q_pu, s.imag(), tol);
+    // The droops: omega = 1 - m (P - p_set), E = v_set - n (Q - q_set).
+    EXPECT_NEAR(r.frequency_pu, 1.0 - inv.droop_p * (s.real() - inv.p_set), tol) << inv.agent;
+    EXPECT_NEAR(std::abs(e), inv.v_set - inv.droop_q * (s.imag() - inv.q_set), tol) << inv.agent;
+  }
+  if (islanded) EXPECT_NEAR(r.inverters[0].internal_angle_deg, 0.0, 1e-12);  // the reference
+  if (!islanded) EXPECT_EQ(r.frequency_pu, 1.0);
+  std::vector<cd> consumed(static_cast<std::size_t>(nb), 0.0);
+  cd total_load = 0.0;
+  for (const Load& d : net.loads()) {
+    const cd s = load_at(d, std::abs(v[d.bus]));
+    consumed[d.bus] += s;
+    total_load += s;
+  }
+  for (int i = 0; i < nb; ++i) {
+    if (i == net.slack()) continue;
+    EXPECT_NEAR(std::abs(v[i] * std::conj(current[i]) + consumed[i]), 0.0, tol)
+        << "bus " << net.buses()[i].id;
+  }
+  cd slack = 0.0;
+  if (!islanded) slack = v[net.slack()] * std::conj(current[net.slack()]) + consumed[net.slack()];
+  EXPECT_NEAR(r.losses_pu.p, losses.real(), tol);
+  EXPECT_NEAR(r.losses_pu.q, losses.imag(), tol);
+  EXPECT_NEAR(generated.real() + slack.real(), total_load.real() + losses.real(), 10 * tol);
+  EXPECT_NEAR(generated.imag() + slack.imag(), total_load.imag() + losses.imag(), 10 * tol);
+}
+
+TEST(DroopPowerFlow, JacobianMatchesFiniteDifferences) {
+  std::mt19937_64 rng(19);
+  for (int trial = 0; trial < 6; ++trial) {
+    SCOPED_TRACE("trial " + std::to_string(trial));
+    const bool grid = trial % 3 == 2;
+    expect_jacobian_matches_differences(
+        Network(random_with_inverters(5 + 2 * trial, trial, 1 + trial % 4, grid, rng)), rng);
+  }
+}
+
+TEST(DroopPowerFlow, RandomIslandedNetworksShareByTheirDroops) {
+  std::mt19937_64 rng(4242);
+  for (int trial = 0; trial < 30; ++trial) {
+    const int n = 3 + trial;
+    const int extra = trial % 2 == 0 ? 0 : 1 + trial / 5;
+    const int k = 1 + trial % 5;
+    const Network net(random_with_inverters(n, extra, std::min(k, n), false, rng));
+    const PowerFlowResult r = solve_power_flow(net);
+    SCOPED_TRACE("trial " + std::to_string(trial));
+    expect_solves_droop_network(net, r, 1e-9);
+    // Proportional sharing: m_j (P_j - p_set,j) = 1 - omega is the same for every inverter.
+    for (std::size_t j = 0; j < r.inverters.size(); ++j) {
+      const Inverter& v = net.inverters()[j];
+      EXPECT_NEAR(v.droop_p * (r.inverters[j].p_pu - v.p_set), 1.0 - r.frequency_pu, 1e-9);
+    }
+    EXPECT_DOUBLE_EQ(r.frequency_hz, r.frequency_pu * net.frequency_hz());
+    EXPECT_TRUE(r.slack.p == 0.0 && r.slack.q == 0.0);
+  }
+}
+
+TEST(DroopPowerFlow, GridConnectedInvertersHoldTheirPowerSetPoints) {
+  std::mt19937_64 rng(8);
+  for (int trial = 0; trial < 10; ++trial) {
+    const Network net(random_with_inverters(4 + trial, trial % 3, 1 + trial % 3, true, rng));
+    const PowerFlowResult r = solve_power_flow(net);
+    SCOPED_TRACE("trial " + std::to_string(trial));
+    expect_solves_droop_network(net, r, 1e-9);
+    for (std::size_t j = 0; j < r.inverters.size(); ++j) {
+      EXPECT_NEAR(r.inverters[j].p_pu, net.inverters()[j].p_set, 1e-9);  // omega = 1
+    }
+  }
+}
+
+TEST(DroopPowerFlow, ValidationNamesTheInverter) {
+  std::mt19937_64 rng(6);
+  const NetworkSpec good = random_with_inverters(6, 0, 2, false, rng);
+  const auto message = [](NetworkSpec s) {
+    return std::string(expect_input_error([&] { Network n(std::move(s)); }).what());
+  };
+  NetworkSpec s = good;
+  s.inverters.clear();
+  EXPECT_NE(message(s).find("needs at least one inverter"), std::string::npos);
+  s = good;
+  s.inverters[1].droop_p = 0.0;
+  EXPECT_NE(message(s).find("inverter B2: P-f droop must be positive"), std::string::npos);
+  s = good;
+  s.inverters[0].bus = 99;
+  EXPECT_NE(message(s).find("inverter B1 is on an unknown bus"), std::string::npos);
+  s = good;
+  s.inverters[1].agent = "B1";
+  EXPECT_NE(message(s).find("appears twice"), std::string::npos);
+  s = good;
+  s.inverters[0].r = s.inverters[0].x = 0.0;
+  EXPECT_NE(message(s).find("coupling impedance"), std::string::npos);
+  // Two islands: one without an inverter is refused, naming a bus of it.
+  s = good;
+  s.buses.push_back({"x1", 0.4, {"net.toml", 40}});
+  s.buses.push_back({"x2", 0.4, {"net.toml", 41}});
+  s.lines.push_back({6, 7, 0.01, 0.01, 0.0, {"net.toml", 50}});
+  const InputError e = expect_input_error([&] { Network n(s); });
+  EXPECT_EQ(e.located(), "net.toml:40: bus x1 is in an island without an inverter");
+  // ... and an inverter in a second island too (one frequency, one angle reference per run).
+  s.inverters.push_back(s.inverters[0]);
+  s.inverters.back().agent = "B9";
+  s.inverters.back().bus = 7;
+  s.inverters.back().where = {"net.toml", 60};
+  const InputError e2 = expect_input_error([&] { Network n(s); });
+  EXPECT_EQ(e2.line(), 60);
+  EXPECT_NE(std::string(e2.what()).find("inverter B9 at bus x2 is not connected"),
+            std::string::npos);
 }
 
 }  // namespace

@@ -119,6 +119,42 @@ Network::Network(NetworkSpec spec) : spec_(std::move(spec)) {
            d.where, src);
     }
   }
+  std::unordered_map<std::string, int> agents;
+  for (std::size_t k = 0; k < spec_.inverters.size(); ++k) {
+    const Inverter& v = spec_.inverters[k];
+    const std::string name = v.agent.empty() ? fmt::format("inverter {}", k + 1)
+                                             : fmt::format("inverter {}", printable(v.agent));
+    if (v.agent.empty()) fail(fmt::format("{} has no agent id", name), v.where, src);
+    if (!agents.emplace(v.agent, static_cast<int>(k)).second) {
+      fail(fmt::format("{} appears twice", name), v.where, src);
+    }
+    if (v.bus < 0 || v.bus >= n) fail(fmt::format("{} is on an unknown bus", name), v.where, src);
+    for (const double value : {v.r, v.x, v.droop_p, v.droop_q, v.p_set, v.q_set, v.v_set}) {
+      if (!std::isfinite(value))
+        fail(fmt::format("{}: a parameter is not finite", name), v.where, src);
+    }
+    if (v.r < 0.0 || v.x < 0.0 || (v.r == 0.0 && v.x == 0.0)) {
+      fail(fmt::format("{}: coupling impedance must be non-negative and not zero (r = {}, x = {})",
+                       name, v.r, v.x),
+           v.where, src);
+    }
+    // omega = 1 - m (P - P_set) only fixes P if m > 0; E = V_set - n (Q - Q_set) needs n >= 0.
+    if (!(v.droop_p > 0.0)) {
+      fail(fmt::format("{}: P-f droop must be positive (got {})", name, v.droop_p), v.where, src);
+    }
+    if (v.droop_q < 0.0) {
+      fail(fmt::format("{}: Q-V droop must be non-negative (got {})", name, v.droop_q), v.where,
+           src);
+    }
+    if (!(v.v_set > 0.0)) {
+      fail(fmt::format("{}: voltage set point must be positive (got {})", name, v.v_set), v.where,
+           src);
+    }
+  }
+  // Every bus must be reached from a source through the lines: the slack when grid-connected,
+  // the first inverter's bus when islanded (one island: its frequency and angle reference are
+  // shared; a bus on its own, or an island with no source, has no defined voltage).
+  int root = -1;
   if (spec_.mode == NetworkMode::kGridConnected) {
     if (spec_.slack < 0 || spec_.slack >= n) {
       throw InputError("a grid-connected network needs a slack bus (reference bus)", src);
@@ -130,34 +166,46 @@ Network::Network(NetworkSpec spec) : spec_(std::move(spec)) {
                        printable(spec_.buses[spec_.slack].id), spec_.slack_vm, spec_.slack_va_deg),
            spec_.buses[spec_.slack].where, src);
     }
-    // Every bus must be reached from the slack through the lines: a bus on its own, or an
-    // island with no source, has no defined voltage.
-    std::vector<char> seen(static_cast<std::size_t>(n), 0);
-    std::queue<int> todo;
-    todo.push(spec_.slack);
-    seen[spec_.slack] = 1;
-    while (!todo.empty()) {
-      const int i = todo.front();
-      todo.pop();
-      for (const int j : adjacent[i]) {
-        if (!seen[j]) {
-          seen[j] = 1;
-          todo.push(j);
-        }
-      }
-    }
-    for (int i = 0; i < n; ++i) {
-      if (!seen[i]) {
-        const Bus& b = spec_.buses[i];
-        fail(adjacent[i].empty()
-                 ? fmt::format("bus {} is not reached by any line", printable(b.id))
-                 : fmt::format("bus {} is in an island without the slack bus {}", printable(b.id),
-                               printable(spec_.buses[spec_.slack].id)),
-             b.where, src);
-      }
-    }
+    root = spec_.slack;
   } else {
-    throw InputError("islanded networks are not supported by this model yet", src);
+    if (spec_.inverters.empty()) {
+      throw InputError("an islanded network needs at least one inverter", src);
+    }
+    spec_.slack = -1;
+    root = spec_.inverters.front().bus;
+  }
+  std::vector<char> seen(static_cast<std::size_t>(n), 0);
+  std::queue<int> todo;
+  todo.push(root);
+  seen[root] = 1;
+  while (!todo.empty()) {
+    const int i = todo.front();
+    todo.pop();
+    for (const int j : adjacent[i]) {
+      if (!seen[j]) {
+        seen[j] = 1;
+        todo.push(j);
+      }
+    }
+  }
+  const std::string& root_id = spec_.buses[root].id;
+  for (const Inverter& v : spec_.inverters) {
+    if (!seen[v.bus]) {
+      fail(fmt::format("inverter {} at bus {} is not connected to bus {} (one island per network)",
+                       printable(v.agent), printable(spec_.buses[v.bus].id), printable(root_id)),
+           v.where, src);
+    }
+  }
+  for (int i = 0; i < n; ++i) {
+    if (!seen[i]) {
+      const Bus& b = spec_.buses[i];
+      const bool grid = spec_.mode == NetworkMode::kGridConnected;
+      fail(adjacent[i].empty()
+               ? fmt::format("bus {} is not reached by any line", printable(b.id))
+               : fmt::format("bus {} is in an island without {}", printable(b.id),
+                             grid ? "the slack bus " + printable(root_id) : "an inverter"),
+           b.where, src);
+    }
   }
 }
 

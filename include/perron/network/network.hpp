@@ -15,7 +15,8 @@
 //
 // A Network is built from a NetworkSpec and validated once, then never changes: every
 // consumer (the power flow, the network plant) can rely on its invariants (ids unique, lines
-// between distinct known buses with positive impedance, every bus reached from the slack).
+// between distinct known buses with positive impedance, every bus reached from the slack, or in
+// islanded mode one island with at least one inverter).
 // Errors name the offending bus or line and, where the data came from a file, FILE:LINE.
 #include <string>
 #include <unordered_map>
@@ -58,6 +59,25 @@ struct Load {
   SourceLocation where;
 };
 
+// A grid-forming inverter (BESS) at `bus`: an EMF E e^{j delta} behind the coupling impedance
+// r + jx (p.u.), with the droops, in per unit of the network's bases and of the nominal
+// frequency (omega in p.u. of omega_0):
+//     omega = 1 - droop_p (P - p_set),     E = v_set - droop_q (Q - q_set),
+// where P + jQ is the power the EMF delivers into the coupling impedance. From SI droops
+// m [rad/s/W] and n [V/var]: droop_p = m S_base / omega_0, droop_q = n S_base / V_base.
+struct Inverter {
+  std::string agent;
+  int bus = -1;
+  double r = 0.0, x = 0.0;          // coupling impedance, p.u.
+  double droop_p = 0.0;             // p.u. frequency per p.u. power, > 0
+  double droop_q = 0.0;             // p.u. voltage per p.u. reactive power, >= 0
+  double p_set = 0.0, q_set = 0.0;  // set points, p.u.
+  double v_set = 1.0;               // no-load EMF magnitude, p.u.
+  SourceLocation where;
+};
+
+// Grid-connected: the slack bus is a stiff source at nominal frequency. Islanded: no slack; the
+// inverters' droops share the load and the frequency is an unknown of the power flow.
 enum class NetworkMode { kGridConnected, kIslanded };
 
 // The plain data a Network is built from (readers fill it in).
@@ -65,6 +85,7 @@ struct NetworkSpec {
   std::vector<Bus> buses;
   std::vector<Line> lines;
   std::vector<Load> loads;
+  std::vector<Inverter> inverters;
   NetworkMode mode = NetworkMode::kGridConnected;
   int slack = -1;             // index of the slack bus (grid-connected mode)
   double slack_vm = 1.0;      // slack voltage magnitude, p.u.
@@ -82,6 +103,7 @@ class Network {
   const std::vector<Bus>& buses() const { return spec_.buses; }
   const std::vector<Line>& lines() const { return spec_.lines; }
   const std::vector<Load>& loads() const { return spec_.loads; }
+  const std::vector<Inverter>& inverters() const { return spec_.inverters; }
   int num_buses() const { return static_cast<int>(spec_.buses.size()); }
   NetworkMode mode() const { return spec_.mode; }
   int slack() const { return spec_.slack; }

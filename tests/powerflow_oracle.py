@@ -1,7 +1,10 @@
 #!/usr/bin/python3
 """Independent oracle for `perron powerflow`: a dense Newton power flow in numpy.
 
-usage: powerflow_oracle.py PERRON_BINARY [CASE.m]   (default: examples/network/case33bw.m)
+usage: powerflow_oracle.py PERRON_BINARY [CASE.m]
+  without CASE.m: examples/network/case33bw.m (data in ohm and kW) and a seeded random meshed
+  case in p.u. (line charging, shunts at the slack and elsewhere, Vg = 1.03), written to a
+  temporary file.
 
 Written from the equations, sharing nothing with the C++ code: its own reader of the MATPOWER
 matrices (regular expressions), the complex form of the power balance
@@ -17,8 +20,10 @@ slack power agree, and, for case33bw, the published figures of Baran & Wu (1989)
 import json
 import os
 import re
+import random
 import subprocess
 import sys
+import tempfile
 
 import numpy as np
 
@@ -42,6 +47,8 @@ def read_case(path, units):
     bus = read_matrix(text, "bus")
     branch = read_matrix(text, "branch")
     branch = branch[branch[:, 10] > 0]
+    gen = read_matrix(text, "gen")
+    gen = gen[gen[:, 7] > 0]
     if units == "ohm-kw":
         zb = bus[0, 9] ** 2 / base_mva
         assert np.all(bus[:, 9] == bus[0, 9])
@@ -49,10 +56,10 @@ def read_case(path, units):
         branch[:, 2:4] /= zb
         bus = bus.copy()
         bus[:, 2:4] /= 1000.0
-    return base_mva, bus, branch
+    return base_mva, bus, branch, gen
 
 
-def newton(base_mva, bus, branch, tol=1e-12, max_iter=30):
+def newton(base_mva, bus, branch, gen, tol=1e-12, max_iter=30):
     n = len(bus)
     idx = {int(b): i for i, b in enumerate(bus[:, 0])}
     y = np.zeros((n, n), dtype=complex)
@@ -68,7 +75,8 @@ def newton(base_mva, bus, branch, tol=1e-12, max_iter=30):
     slack = int(np.flatnonzero(bus[:, 1] == 3)[0])
     pq = [i for i in range(n) if i != slack]
     vm = np.ones(n)
-    vm[slack] = bus[slack, 7]
+    at_slack = gen[gen[:, 0] == bus[slack, 0]]
+    vm[slack] = at_slack[0, 5] if len(at_slack) else bus[slack, 7]  # MATPOWER: Vg sets it
     va = np.zeros(n) + np.deg2rad(bus[slack, 8])
     for it in range(max_iter + 1):
         v = vm * np.exp(1j * va)
@@ -94,14 +102,30 @@ def newton(base_mva, bus, branch, tol=1e-12, max_iter=30):
     raise AssertionError("oracle Newton did not converge")
 
 
-def main():
-    perron = sys.argv[1]
-    here = os.path.dirname(os.path.abspath(__file__))
-    case = sys.argv[2] if len(sys.argv) > 2 else os.path.join(here, "..", "examples", "network",
-                                                              "case33bw.m")
+def random_meshed_case(path, n=120, chords=15, seed=3):
+    rng = random.Random(seed)
+    out = ["function mpc = mesh", "mpc.version = '2';", "mpc.baseMVA = 10;", "mpc.bus = ["]
+    for i in range(1, n + 1):
+        pd, qd = (0, 0) if i == 1 else (rng.uniform(0, 0.15), rng.uniform(0, 0.08))
+        bs = 0.05 if i == 1 else rng.choice([0, 0, 0.05])
+        out.append(f"{i} {3 if i == 1 else 1} {pd} {qd} 0 {bs} 1 1 0 0.4 1 1.1 0.9;")
+    out += ["];", "mpc.gen = [1 0 0 10 -10 1.03 100 1 10 0];", "mpc.branch = ["]
+    for i in range(2, n + 1):
+        p = rng.randint(max(1, i - 10), i - 1)
+        r, x, b = rng.uniform(0.001, 0.01), rng.uniform(0.001, 0.01), rng.choice([0, 0.002])
+        out.append(f"{p} {i} {r} {x} {b} 0 0 0 0 0 1 -360 360;")
+    for _ in range(chords):
+        a, b = rng.sample(range(1, n + 1), 2)
+        out.append(f"{a} {b} 0.01 0.01 0 0 0 0 0 0 1 -360 360;")
+    out.append("];")
+    with open(path, "w") as f:
+        f.write("\n".join(out) + "\n")
+
+
+def check(perron, case):
     units = "ohm-kw" if os.path.basename(case) == "case33bw.m" else "pu"
-    base_mva, bus, branch = read_case(case, units)
-    v, y, s_load, slack, iters = newton(base_mva, bus, branch)
+    base_mva, bus, branch, gen = read_case(case, units)
+    v, y, s_load, slack, iters = newton(base_mva, bus, branch, gen)
     out = subprocess.run([perron, "powerflow", case, "--units", units, "--format", "json"],
                          capture_output=True, text=True, check=True)
     j = json.loads(out.stdout)
@@ -117,8 +141,11 @@ def main():
     volts = np.array([b["vm"] for b in j["buses"]])
     assert np.allclose(volts, vm * bus[:, 9] * 1e3, rtol=1e-12)
     s_base = base_mva * 1e6
-    s_slack = (v * np.conj(y @ v))[slack] + s_load[slack]
-    loss = s_slack - np.sum(s_load)  # constant-power loads: consumption does not move with V
+    # Y holds the shunts: the sum of all injections is the line losses plus the shunts' power.
+    s_inj = v * np.conj(y @ v)
+    shunt = (bus[:, 4] - 1j * bus[:, 5]) / base_mva * np.abs(v) ** 2
+    loss = np.sum(s_inj) - np.sum(shunt)
+    s_slack = s_inj[slack] + s_load[slack]  # the source also serves the loads at its bus
     assert abs(j["losses"]["p"] - loss.real * s_base) < 1e-6 * s_base, (j["losses"], loss)
     assert abs(j["losses"]["q"] - loss.imag * s_base) < 1e-6 * s_base, (j["losses"], loss)
     assert abs(j["slack"]["p"] - s_slack.real * s_base) < 1e-6 * s_base
@@ -133,7 +160,20 @@ def main():
         assert lowest["id"] == "18" and round(lowest["vm_pu"], 4) == 0.9131, lowest
         print(f"case33bw: losses {j['losses']['p'] / 1e3:.3f} kW, {j['losses']['q'] / 1e3:.3f} "
               f"kvar; lowest voltage {lowest['vm_pu']:.5f} p.u. at bus {lowest['id']}")
-    print("powerflow oracle: OK")
+    print(f"powerflow oracle: {os.path.basename(case)} OK")
+
+
+def main():
+    perron = sys.argv[1]
+    if len(sys.argv) > 2:
+        check(perron, sys.argv[2])
+        return
+    here = os.path.dirname(os.path.abspath(__file__))
+    check(perron, os.path.join(here, "..", "examples", "network", "case33bw.m"))
+    with tempfile.TemporaryDirectory() as tmp:
+        path = os.path.join(tmp, "mesh.m")
+        random_meshed_case(path)
+        check(perron, path)
 
 
 if __name__ == "__main__":

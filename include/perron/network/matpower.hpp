@@ -36,8 +36,8 @@ struct MatpowerOptions {
   void validate() const;
 };
 
-// Reads and validates a case file. InputError "FILE:LINE: ..." on malformed or unsupported
-// content; RunFailure... never (I/O failure to open is an InputError naming the file).
+// Reads and validates a case file: InputError "FILE:LINE: ..." on malformed or unsupported
+// content, and an InputError naming the file when it cannot be opened.
 Network read_matpower(const std::string& path, const MatpowerOptions& options = {});
 // The same from text; `name` is used in messages in place of a path.
 Network parse_matpower(const std::string& text, const std::string& name,

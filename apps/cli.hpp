@@ -33,5 +33,6 @@ Runner add_centrality(CLI::App& app);
 Runner add_analyze(CLI::App& app);
 Runner add_generate(CLI::App& app);
 Runner add_bench(CLI::App& app);
+Runner add_powerflow(CLI::App& app);
 
 }  // namespace perron::cli

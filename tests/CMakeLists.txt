@@ -33,4 +33,10 @@ if(PERRON_TEST_PYTHON)
   set_tests_properties(plot_module PROPERTIES TIMEOUT 300)
   add_test(NAME errata_check COMMAND ${PERRON_TEST_PYTHON} ${PROJECT_SOURCE_DIR}/docs/errata_check.py)
   set_tests_properties(errata_check PROPERTIES TIMEOUT 120)
+  # An independent numpy Newton power flow against `perron powerflow` (issue 7).
+  if(TARGET perron_cli)
+    add_test(NAME powerflow_oracle COMMAND ${PERRON_TEST_PYTHON}
+             ${CMAKE_CURRENT_SOURCE_DIR}/powerflow_oracle.py $<TARGET_FILE:perron_cli>)
+    set_tests_properties(powerflow_oracle PROPERTIES TIMEOUT 120)
+  endif()
 endif()

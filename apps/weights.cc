@@ -1,7 +1,12 @@
 // perron weights and perron centrality: weight design with its certificate, and the Perron
 // root and vector of a graph.
+#include "perron/weights.hpp"
+
 #include <fmt/core.h>
 
+#include <charconv>
+#include <cmath>
+#include <fstream>
 #include <iostream>
 #include <optional>
 #include <string>
@@ -12,7 +17,6 @@
 #include "perron/error.hpp"
 #include "perron/graph_io.hpp"
 #include "perron/perron_root.hpp"
-#include "perron/weights.hpp"
 
 namespace perron::cli {
 
@@ -22,19 +26,66 @@ using nlohmann::json;
 
 struct WeightsArgs {
   std::string graph, target, method = "min-norm", format = "json";
-  std::optional<double> eigenvalue;
+  std::optional<std::string> eigenvalue;  // parsed here, so that '' is refused, not defaulted
 };
 
+// A strictly parsed --eigenvalue: the whole text is one finite number.
+double parse_eigenvalue(const std::string& text) {
+  double value = 0.0;
+  const char* end = text.data() + text.size();
+  const auto [ptr, ec] = std::from_chars(text.data(), end, value);
+  if (text.empty() || ec != std::errc() || ptr != end || !std::isfinite(value)) {
+    throw InputError(
+        fmt::format("--eigenvalue must be a finite number > 0, got '{}'", printable(text)));
+  }
+  return value;
+}
+
+// A lone agent has no link: rho(Z) = 0 and W v = lambda v has no solution for lambda > 0.
+void refuse_single_agent(const Graph& graph, const std::string& file) {
+  if (graph.num_nodes() < 2) {
+    throw InputError(fmt::format("graph has a single agent '{}' and no links; weights and the "
+                                 "Perron root need at least 2 agents",
+                                 printable(graph.id(0))),
+                     file);
+  }
+}
+
+// The 1-based line of agent `id` in a node,value file (0 when not found): only on the error
+// path, to point at the target that cannot be designed.
+int line_of_node(const std::string& path, const std::string& id) {
+  std::ifstream in(path, std::ios::binary);
+  std::string line;
+  for (int number = 1; std::getline(in, line); ++number) {
+    if (number == 1 && line.rfind("\xEF\xBB\xBF", 0) == 0) line.erase(0, 3);
+    const auto comma = line.find(',');
+    std::string field = line.substr(0, comma);
+    const auto b = field.find_first_not_of(" \t");
+    const auto e = field.find_last_not_of(" \t\r");
+    field = b == std::string::npos ? std::string() : field.substr(b, e - b + 1);
+    if (field == id && comma != std::string::npos) return number;
+  }
+  return 0;
+}
+
 int run_weights(const WeightsArgs& args) {
+  const std::optional<double> given =
+      args.eigenvalue ? std::optional<double>(parse_eigenvalue(*args.eigenvalue)) : std::nullopt;
   const Graph graph = read_graph(args.graph);
   require_strongly_connected(graph, args.graph);
+  refuse_single_agent(graph, args.graph);
   const std::vector<double> target = read_node_values(args.target, graph);
   const PerronResult rho = perron_root(graph);
-  const double lambda = args.eigenvalue.value_or(rho.root);
+  // The default lambda = rho(Z) must be certified: an unconverged estimate is not used.
+  const double lambda =
+      given ? *given
+            : converged_root(rho, "Perron root of " + args.graph + " (default eigenvalue)");
   const auto method = args.method == "pinv" ? WeightMethod::kPinv : WeightMethod::kMinNorm;
   WeightDesign design;
   try {
     design = design_weights(graph, target, lambda, method);
+  } catch (const TargetRangeError& e) {
+    throw InputError(e.what(), args.target, line_of_node(args.target, graph.id(e.agent())));
   } catch (const InputError& e) {
     throw InputError(e.what(), e.file().empty() ? args.graph : e.file(), e.line());
   }
@@ -55,15 +106,21 @@ int run_weights(const WeightsArgs& args) {
                  {"weight", design.weights[k]}});
   }
   const auto& c = design.certificate;
+  // Only converged values are printed; null otherwise, with the reason in independent_check.
+  const json independent_root = c.independent_converged ? json(c.perron_root) : json(nullptr);
+  const char* check = !c.independent_computed
+                          ? "skipped (more agents than the independent check's limit)"
+                          : (c.independent_converged ? "converged" : "did not converge");
   json j = {{"nodes", graph.ids()},
-            {"spectral_radius", rho.root},
+            {"spectral_radius", rho.converged ? json(rho.root) : json(nullptr)},
             {"eigenvalue", lambda},
             {"method", args.method},
             {"weights", w},
             {"certificate",
              {{"max_residual", c.max_residual},
               {"min_weight", c.min_weight},
-              {"perron_root", c.perron_root},
+              {"perron_root", independent_root},
+              {"independent_check", check},
               {"perron_bounds", {c.perron_lower, c.perron_upper}},
               {"left_vector", c.left_vector}}}};
   write_stdout(j.dump(2) + "\n");
@@ -73,6 +130,7 @@ int run_weights(const WeightsArgs& args) {
 int run_centrality(const std::string& graph_file) {
   const Graph graph = read_graph(graph_file);
   require_strongly_connected(graph, graph_file);
+  refuse_single_agent(graph, graph_file);
   const PerronResult r = perron_root(graph);
   if (!r.converged) {
     std::cerr << fmt::format(
@@ -101,7 +159,8 @@ Runner add_weights(CLI::App& app) {
       ->required();
   cmd->add_option("--target", args->target, "Target vector CSV (node,value), values > 0")
       ->required();
-  cmd->add_option("--eigenvalue", args->eigenvalue, "Eigenvalue lambda > 0 (default: rho(Z))");
+  cmd->add_option("--eigenvalue", args->eigenvalue,
+                  "Eigenvalue lambda > 0, normal double (default: rho(Z), certified)");
   cmd->add_option("--method", args->method,
                   "min-norm (closed form, O(m)) or pinv (dense oracle, small graphs)")
       ->check(CLI::IsMember({"min-norm", "pinv"}))

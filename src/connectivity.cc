@@ -124,6 +124,8 @@ void require_strongly_connected(const Graph& graph, const std::string& file) {
 // graph (in-neighbours), which has the same cycles and hence the same period.
 NodeIndex graph_period(const Graph& graph) {
   const auto n = static_cast<std::size_t>(graph.num_nodes());
+  if (n == 0) throw InputError("graph has no agents");
+  if (n == 1) return 1;  // no cycle: one cyclic class by definition (see the header)
   std::vector<NodeIndex> depth(n, -1);
   std::deque<NodeIndex> queue{0};
   depth[0] = 0;

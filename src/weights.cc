@@ -5,10 +5,11 @@
 // disjoint supports, so M M^T = diag(s_i), s_i = sum_{k in N_i} v_k^2, and the Moore-Penrose
 // solution w = M^T (M M^T)^{-1} lambda v is, link by link,
 //     w_ij = lambda v_i v_j / s_i            (min_norm_weights, O(m), one pass over the CSR).
-// It needs only agent i's own row (distributed), and is > 0 whenever v > 0. Since v > 0 is an
-// eigenvector of the irreducible non-negative W, Perron-Frobenius makes lambda = rho(W).
-// pinv_weights solves the same system densely (complete orthogonal decomposition, whose solve()
-// is the minimum-norm least-squares solution) and serves as an independent test oracle.
+// It needs only agent i's own row (design_row: distributed, and local to a re-design), and is > 0
+// whenever v > 0. Since v > 0 is an eigenvector of the irreducible non-negative W, Perron-Frobenius
+// makes lambda = rho(W). pinv_weights solves the same system densely (complete orthogonal
+// decomposition, whose solve() is the minimum-norm least-squares solution) and serves as an
+// independent test oracle.
 #include "perron/weights.hpp"
 
 #include <fmt/format.h>
@@ -34,8 +35,10 @@ void validate_target(const Graph& graph, std::span<const double> target, double 
   }
   for (std::size_t i = 0; i < n; ++i) {
     if (!std::isfinite(target[i]) || target[i] <= 0.0) {
-      throw InputError(fmt::format("target value for agent '{}' must be finite and > 0, got {}",
-                                   graph.id(static_cast<NodeIndex>(i)), target[i]));
+      throw TargetRangeError(
+          fmt::format("target value for agent '{}' must be finite and > 0, got {}",
+                      printable(graph.id(static_cast<NodeIndex>(i))), target[i]),
+          static_cast<NodeIndex>(i));
     }
   }
   if (!std::isfinite(eigenvalue) || eigenvalue <= 0.0) {
@@ -43,15 +46,68 @@ void validate_target(const Graph& graph, std::span<const double> target, double 
   }
 }
 
+// Every quantity of the closed form w_ij = lambda v_i v_j / s_i and of its certificate
+// ((W v)_i = lambda v_i) must be a finite, normal double: a subnormal loses precision, an
+// overflow or an underflow to 0 breaks W v = lambda v (and w > 0) outright. One O(m) pass.
+void validate_range(const Graph& graph, std::span<const double> target, double eigenvalue) {
+  constexpr double kMin = std::numeric_limits<double>::min();
+  constexpr double kMax = std::numeric_limits<double>::max();
+  auto normal = [](double x) { return x >= kMin && x <= kMax; };
+  const auto offsets = graph.row_offsets();
+  const auto nbrs = graph.in_neighbours();
+  const auto n = static_cast<std::size_t>(graph.num_nodes());
+  for (std::size_t i = 0; i < n; ++i) {
+    const std::string agent = printable(graph.id(static_cast<NodeIndex>(i)));
+    const auto agent_index = static_cast<NodeIndex>(i);
+    const double vi = target[i];
+    if (!normal(eigenvalue * vi)) {
+      throw TargetRangeError(
+          fmt::format("target value {} of agent '{}' times the eigenvalue lambda = {} is {}: "
+                      "W v = lambda v cannot be represented in double precision",
+                      vi, agent, eigenvalue, eigenvalue * vi > kMax ? "an overflow" : "subnormal"),
+          agent_index);
+    }
+    double s = 0.0, vmin = kMax, vmax = 0.0;
+    for (auto k = offsets[i]; k < offsets[i + 1]; ++k) {
+      const double vj = target[static_cast<std::size_t>(nbrs[static_cast<std::size_t>(k)])];
+      s += vj * vj;
+      vmin = std::min(vmin, vj);
+      vmax = std::max(vmax, vj);
+    }
+    const double c = eigenvalue * vi / s;
+    const double wmin = c * vmin, wmax = c * vmax;
+    if (!normal(s) || !normal(c) || !normal(wmin) || !normal(wmax)) {
+      const char* what = s > kMax      ? "s_i overflows"
+                         : s < kMin    ? "s_i underflows"
+                         : wmax > kMax ? "the largest weight overflows"
+                                       : "the smallest weight underflows";
+      throw TargetRangeError(
+          fmt::format("weights into agent '{}' are not representable: w_ij = lambda v_i v_j / s_i "
+                      "with lambda = {}, v_i = {}, s_i = sum of the in-neighbours' v_j^2 = {}: {} "
+                      "(targets between about 1e-150 and 1e150 are safe)",
+                      agent, eigenvalue, vi, s, what),
+          agent_index);
+    }
+  }
+}
+
 void validate_design(const Graph& graph, std::span<const double> target, double eigenvalue) {
   validate_target(graph, target, eigenvalue);
+  if (eigenvalue < std::numeric_limits<double>::min()) {
+    throw InputError(
+        fmt::format("eigenvalue lambda = {} is subnormal (below {}): every designed weight and the "
+                    "certificate would lose precision",
+                    eigenvalue, std::numeric_limits<double>::min()));
+  }
   require_strongly_connected(graph);
   // A strongly connected graph with n >= 2 gives every agent an in-neighbour (s_i > 0); a lone
   // agent has no link, so W = [0] and W v = lambda v has no solution for lambda > 0.
   if (graph.num_nodes() < 2) {
-    throw InputError("weight design needs at least 2 agents (a single agent '" + graph.id(0) +
+    throw InputError("weight design needs at least 2 agents (a single agent '" +
+                     printable(graph.id(0)) +
                      "' has no links, so W v = lambda v cannot hold for lambda > 0)");
   }
+  validate_range(graph, target, eigenvalue);
 }
 
 }  // namespace
@@ -64,20 +120,22 @@ void min_norm_weights(const Graph& graph, std::span<const double> target, double
   // Rows are independent (each writes only its own links), so threads do not change the result.
   [[maybe_unused]] const bool parallel = n >= 20000;
 #ifdef _OPENMP
-#pragma omp parallel for schedule(static) if (parallel)
+#pragma omp parallel if (parallel)
 #endif
-  for (std::ptrdiff_t ii = 0; ii < n; ++ii) {
-    const auto i = static_cast<std::size_t>(ii);
-    const auto b = static_cast<std::size_t>(offsets[i]);
-    const auto e = static_cast<std::size_t>(offsets[i + 1]);
-    double s = 0.0;  // s_i = sum_{j in N_i} v_j^2
-    for (std::size_t k = b; k < e; ++k) {
-      const double vj = target[static_cast<std::size_t>(nbrs[k])];
-      s += vj * vj;
+  {
+    std::vector<double> senders;  // v_j of row i's senders, gathered once
+#ifdef _OPENMP
+#pragma omp for schedule(static)
+#endif
+    for (std::ptrdiff_t ii = 0; ii < n; ++ii) {
+      const auto i = static_cast<std::size_t>(ii);
+      const auto b = static_cast<std::size_t>(offsets[i]);
+      const auto e = static_cast<std::size_t>(offsets[i + 1]);
+      senders.resize(e - b);
+      for (std::size_t k = b; k < e; ++k)
+        senders[k - b] = target[static_cast<std::size_t>(nbrs[k])];
+      design_row(eigenvalue, target[i], senders, weights_out.subspan(b, e - b));
     }
-    const double c = eigenvalue * target[i] / s;  // w_ij = (lambda v_i / s_i) v_j
-    for (std::size_t k = b; k < e; ++k)
-      weights_out[k] = c * target[static_cast<std::size_t>(nbrs[k])];
   }
 }
 
@@ -114,10 +172,15 @@ WeightCertificate certify_weights(const Graph& graph, std::span<const double> ta
                                  graph.num_links()));
   }
   WeightCertificate c;
-  // Residual of the design equation, relative per agent: |(W v)_i - lambda v_i| / (lambda v_i).
   const auto offsets = graph.row_offsets();
   const auto nbrs = graph.in_neighbours();
   const auto n = static_cast<std::size_t>(graph.num_nodes());
+  // One pass over W v gives both the residual of the design equation, relative per agent,
+  //     |(W v)_i - lambda v_i| / (lambda v_i),
+  // and the Collatz-Wielandt bracket with x = v,
+  //     min_i (W v)_i / v_i <= rho(W) <= max_i (W v)_i / v_i,
+  // which for the designed weights is [lambda, lambda] up to rounding.
+  double lo = INFINITY, hi = -INFINITY;
   for (std::size_t i = 0; i < n; ++i) {
     double wv = 0.0;
     for (auto k = offsets[i]; k < offsets[i + 1]; ++k) {
@@ -126,35 +189,26 @@ WeightCertificate certify_weights(const Graph& graph, std::span<const double> ta
     }
     const double lv = eigenvalue * target[i];
     c.max_residual = std::max(c.max_residual, std::abs(wv - lv) / lv);
-  }
-  c.min_weight = weights.empty() ? 0.0 : *std::min_element(weights.begin(), weights.end());
-  // Collatz-Wielandt with x = v: min_i (Wv)_i / v_i <= rho(W) <= max_i (Wv)_i / v_i. For the
-  // designed weights both sides equal lambda up to rounding, which certifies rho(W) = lambda in
-  // one O(m) pass.
-  double lo = INFINITY, hi = -INFINITY;
-  for (std::size_t i = 0; i < n; ++i) {
-    double wv = 0.0;
-    for (auto k = offsets[i]; k < offsets[i + 1]; ++k) {
-      const auto ku = static_cast<std::size_t>(k);
-      wv += weights[ku] * target[static_cast<std::size_t>(nbrs[ku])];
-    }
     lo = std::min(lo, wv / target[i]);
     hi = std::max(hi, wv / target[i]);
   }
+  c.min_weight = weights.empty() ? 0.0 : *std::min_element(weights.begin(), weights.end());
   c.perron_lower = lo;
   c.perron_upper = hi;
-  if (graph.num_nodes() > kIndependentCertificateMaxNodes) {
-    // Large graphs: the bracket above is the certificate; no second eigen-solve, no left vector.
-    c.perron_root = 0.5 * (lo + hi);
-    return c;
-  }
+  if (graph.num_nodes() > kIndependentCertificateMaxNodes) return c;  // bracket only
   // rho(W) from scratch (not from v): perron_root validates the weights (> 0, finite) and the
-  // graph (strongly connected). Its own bounds must agree with the bracket above.
+  // graph (strongly connected). Its own bounds must agree with the bracket above. Only
+  // converged values are reported.
+  c.independent_computed = true;
   const PerronResult right = perron_root(graph, weights);
-  c.perron_root = right.root;
+  if (!right.converged) return c;
   // Left Perron vector u (u^T W = lambda u^T), scaled so that u . v = 1: the consensus value of
   // x' = (W / lambda - I) x is v (u . x0).
-  c.left_vector = left_perron_vector(graph, weights, target).vector;
+  PerronResult left = left_perron_vector(graph, weights, target);
+  if (!left.converged) return c;
+  c.independent_converged = true;
+  c.perron_root = right.root;
+  c.left_vector = std::move(left.vector);
   return c;
 }
 

@@ -210,6 +210,13 @@ TEST(Connectivity, PeriodOfRingIsItsLength) {
   }
 }
 
+// Issue 6: graph_period of a lone agent returned 0 (and perron_root then took `% 0`). It has one
+// cyclic class, so its period is 1 by definition; a graph without agents is an error.
+TEST(Connectivity, PeriodOfASingleAgentIsOne) {
+  EXPECT_EQ(graph_period(Graph::from_links({"solo"}, std::vector<Link>{})), 1);
+  EXPECT_THROW(graph_period(Graph{}), InputError);
+}
+
 TEST(Connectivity, RingWithCoprimeChordIsPrimitive) {
   // Ring 0->1->...->5->0 (length 6) plus the chord 4 -> 0 closes a cycle 0..4 of length 5.
   std::vector<Link> links;

@@ -5,6 +5,7 @@
 #include "perron/perron_root.hpp"
 
 #include <gtest/gtest.h>
+#include <rapidcheck/gtest.h>
 
 #include <Eigen/Dense>
 #include <algorithm>
@@ -18,6 +19,7 @@
 
 #include "perron/connectivity.hpp"
 #include "perron/error.hpp"
+#include "perron/generators.hpp"
 #include "perron/graph.hpp"
 #include "test_support.hpp"
 
@@ -425,6 +427,224 @@ TEST(PerronRoot, SkippingTheConnectivityCheckGivesTheSameResult) {
   EXPECT_EQ(a.root, b.root);
   EXPECT_EQ(a.vector, b.vector);
   EXPECT_EQ(a.iterations, b.iterations);
+}
+
+}  // namespace
+}  // namespace perron
+
+// ---- Hard spectra: nearly imprimitive and slowly mixing graphs (issue 6) --------------------
+namespace perron {
+namespace {
+
+// A directed ring 0 -> 1 -> ... -> n-1 -> 0 plus the chord a -> b.
+Graph ring_with_chord(int n, int a, int b) {
+  std::vector<Link> links;
+  for (int i = 0; i < n; ++i) links.push_back({i, (i + 1) % n});
+  links.push_back({a, b});
+  return Graph::from_links(make_ids(n), links);
+}
+
+// Bidirectional star: centre `centre` and `leaves` leaves (the other ids).
+Graph star(int leaves, int centre) {
+  std::vector<Link> links;
+  for (int i = 0; i <= leaves; ++i) {
+    if (i == centre) continue;
+    links.push_back({centre, i});
+    links.push_back({i, centre});
+  }
+  return Graph::from_links(make_ids(leaves + 1), links);
+}
+
+// The Collatz-Wielandt bracket of the returned vector, recomputed from the link list (not from
+// the solver's CSR loops): an independent certificate of rho.
+std::pair<double, double> recomputed_bracket(const Graph& g, const std::vector<double>& x) {
+  std::vector<double> ax(x.size(), 0.0);
+  for (const Link& l : g.links()) {
+    ax[static_cast<std::size_t>(l.target)] += x[static_cast<std::size_t>(l.source)];
+  }
+  double lo = INFINITY, hi = 0.0;
+  for (std::size_t i = 0; i < x.size(); ++i) {
+    lo = std::min(lo, ax[i] / x[i]);
+    hi = std::max(hi, ax[i] / x[i]);
+  }
+  return {lo, hi};
+}
+
+// The reported root lies inside a bracket of relative width <= 1e-10 that the test certifies
+// itself; returns the root.
+double expect_certified(const Graph& g, const std::string& what) {
+  SCOPED_TRACE(what);
+  const PerronResult r = perron_root(g);
+  EXPECT_TRUE(r.converged) << "gap " << r.relative_gap() << " after " << r.iterations;
+  EXPECT_EQ(r.vector.size(), static_cast<std::size_t>(g.num_nodes()));
+  for (double x : r.vector) {
+    if (!(x > 0.0)) {
+      ADD_FAILURE() << "vector entry " << x << " is not positive";
+      return r.root;
+    }
+  }
+  const auto [lo, hi] = recomputed_bracket(g, r.vector);
+  // The test's own rounding (a sum per row) may differ from the solver's by a few ulps.
+  const double slack = 1e-14 * hi;
+  EXPECT_LE(lo, r.root + slack);
+  EXPECT_GE(hi, r.root - slack);
+  EXPECT_LE(hi - lo, 1e-10 * hi) << "[" << lo << ", " << hi << "]";
+  return r.root;
+}
+
+// Issue 6: these exited 0 with rho = 1.5 (true 1.0000347...) or took minutes. The chord 0 -> 2
+// closes a cycle of length n - 1 beside the ring's n: primitive, but every eigenvalue lies near
+// the circle |z| = rho. Closed form: no two cycles are disjoint, so
+//     det(lambda I - Z) = lambda^n - lambda^(n - L) - 1,  L = n - 1.
+TEST(PerronRootHard, LongRingWithOneChordMatchesItsCharacteristicEquation) {
+  for (const int n : {20000, 200000}) {
+    const Graph g = ring_with_chord(n, 0, 2);
+    const double rho = expect_certified(g, "ring " + std::to_string(n));
+    const int len = n - 1;
+    // f(rho) = 1 - rho^-L - rho^-n; |f'(rho)| ~ (n + L) / rho, so a relative error e in rho
+    // shows as ~(n + L) e in f.
+    EXPECT_NEAR(1.0 - std::pow(rho, -len) - std::pow(rho, -n), 0.0, (n + len) * 1e-12) << n;
+  }
+}
+
+TEST(PerronRootHard, BidirectionalStarHasRootSqrtLeaves) {
+  // Z^2 restricted to the leaves is the all-ones matrix J (rank one), on the centre it is
+  // [leaves]: rho = sqrt(leaves). The centre first (class of agent 0 is the centre) and last.
+  for (const int leaves : {100000, 199999}) {
+    for (const int centre : {0, leaves}) {
+      const double rho =
+          expect_certified(star(leaves, centre),
+                           "star " + std::to_string(leaves) + " centre " + std::to_string(centre));
+      EXPECT_NEAR(rho, std::sqrt(double(leaves)), 1e-10 * rho);
+    }
+  }
+}
+
+TEST(PerronRootHard, FeedersConvergeInsideACertifiedBracket) {
+  // Feeders: a bipartite tree plus n/20 one-way chords. -rho is nearly an eigenvalue (the Perron
+  // vector is localised on a hub, where the graph looks bipartite), and the vector spans ~20
+  // decades, so every component must be accurate to relative precision. Issue 6: at 10^5 agents
+  // the old solver exited 0 with rho = 3.2747 (true 3.005893..., scipy).
+  for (const std::uint64_t seed : {1u, 2u, 3u}) {
+    GeneratorOptions o;
+    o.family = GraphFamily::kFeeder;
+    o.nodes = 30000;
+    o.seed = seed;
+    expect_certified(generate_graph(o), "feeder seed " + std::to_string(seed));
+  }
+}
+
+TEST(PerronRootHard, LargeRandomGraphsStayOnTheFastPath) {
+  GeneratorOptions o;
+  o.family = GraphFamily::kRandom;
+  o.nodes = 200000;
+  o.degree = 5;
+  const Graph g = generate_graph(o);
+  expect_certified(g, "random 2e5");
+  // Power iteration alone (no factorisation, no Krylov space): a few tens of sweeps.
+  EXPECT_LE(perron_root(g).iterations, 100);
+}
+
+// The property: on small graphs of every hard family, the reported rho lies inside a certified
+// bracket of relative width <= 1e-10 and agrees with a dense eigen-solver.
+RC_GTEST_PROP(PerronRootProperty, CertifiedAndEqualToTheDenseOracle, ()) {
+  const int family = *rc::gen::inRange(0, 5);
+  const int n = *rc::gen::inRange(3, 160);
+  const auto seed = *rc::gen::inRange<std::uint64_t>(1, 1u << 30);
+  Graph g;
+  std::string what;
+  switch (family) {
+    case 0: {
+      GeneratorOptions o;
+      o.family = GraphFamily::kFeeder;
+      o.nodes = n;
+      o.seed = seed;
+      g = generate_graph(o);
+      what = "feeder";
+      break;
+    }
+    case 1: {
+      const int b = *rc::gen::inRange(2, n);  // 0 -> 1 is a ring link already
+      g = ring_with_chord(n, 0, b);
+      what = "ring with chord 0 -> " + std::to_string(b);
+      break;
+    }
+    case 2:
+      g = star(n - 1, *rc::gen::inRange(0, n));
+      what = "star";
+      break;
+    case 3: {
+      GeneratorOptions o;
+      o.family = GraphFamily::kRandom;
+      o.nodes = n;
+      o.degree = *rc::gen::inRange(1, std::min(n - 1, 6));
+      o.seed = seed;
+      g = generate_graph(o);
+      what = "random";
+      break;
+    }
+    default: {
+      GeneratorOptions o;
+      o.family = GraphFamily::kSmallWorld;
+      o.nodes = n;
+      o.degree = *rc::gen::inRange(1, std::min(n - 1, 4));
+      o.seed = seed;
+      g = generate_graph(o);
+      what = "small world";
+      break;
+    }
+  }
+  RC_TAG(what);
+  const PerronResult r = perron_root(g);
+  RC_ASSERT(r.converged);
+  const auto [lo, hi] = recomputed_bracket(g, r.vector);
+  RC_ASSERT(lo <= r.root * (1 + 1e-14));
+  RC_ASSERT(hi >= r.root * (1 - 1e-14));
+  RC_ASSERT(hi - lo <= 1e-10 * hi);
+  const Oracle o = dense_oracle(dense(g, {}));
+  RC_ASSERT(std::abs(r.root - o.root) <= 1e-10 * o.root);
+  if (family == 2) RC_ASSERT(std::abs(r.root - std::sqrt(double(n - 1))) <= 1e-10 * r.root);
+}
+
+// Issue 6: graph_period of a lone agent was 0, and perron_root took `% period` with the
+// connectivity check off; a graph that is not strongly connected then left agents without a
+// cyclic class (out-of-range indices). Both are now clear errors or defined values.
+TEST(PerronRoot, SkippedConnectivityCheckOnABadGraphIsAClearError) {
+  PerronOptions unchecked;
+  unchecked.check_strong_connectivity = false;
+  // A path: no cycle at all (period 0 before).
+  const Graph path = Graph::from_links(make_ids(3), std::vector<Link>{{0, 1}, {1, 2}});
+  const InputError e = testing::expect_input_error([&] { perron_root(path, {}, unchecked); });
+  EXPECT_NE(std::string(e.what()).find("not strongly connected"), std::string::npos) << e.what();
+  // Agent 2 hears agent 0 but no agent hears agent 2: 2 gets no cyclic class from agent 0
+  // (out-of-range indices before).
+  const Graph tail = Graph::from_links(make_ids(3), std::vector<Link>{{0, 1}, {1, 0}, {0, 2}});
+  EXPECT_THROW(perron_root(tail, {}, unchecked), InputError);
+  // A lone agent: period 1 by definition, root 0, not primitive (A = [0] is nilpotent).
+  const Graph solo = Graph::from_links({"solo"}, std::vector<Link>{});
+  const PerronResult r = perron_root(solo, {}, unchecked);
+  EXPECT_TRUE(r.converged);
+  EXPECT_FALSE(r.primitive);
+  EXPECT_EQ(r.root, 0.0);
+}
+
+TEST(PerronRoot, ConvergedRootRefusesAnUnconvergedResult) {
+  std::mt19937_64 rng(9);
+  const Graph g = random_strong_graph(500, 2000, rng);
+  PerronOptions o;
+  o.max_iterations = 1;
+  const PerronResult r = perron_root(g, {}, o);
+  ASSERT_FALSE(r.converged);
+  try {
+    converged_root(r, "Perron root of g");
+    ADD_FAILURE() << "an unconverged root was returned";
+  } catch (const RunFailure& e) {
+    EXPECT_NE(std::string(e.what()).find("Perron root of g did not converge"), std::string::npos)
+        << e.what();
+  }
+  const PerronResult ok = perron_root(g);
+  ASSERT_TRUE(ok.converged);
+  EXPECT_EQ(converged_root(ok), ok.root);
 }
 
 }  // namespace

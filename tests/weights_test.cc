@@ -20,6 +20,7 @@
 #include <utility>
 #include <vector>
 
+#include "perron/connectivity.hpp"
 #include "perron/error.hpp"
 #include "perron/graph.hpp"
 #include "perron/perron_root.hpp"
@@ -247,6 +248,128 @@ TEST(DesignWeightsErrors, PinvIsRefusedAboveTheLinkLimit) {
   EXPECT_EQ(input_error([&] { design_weights(g, v, 1.0, WeightMethod::kPinv); }), expected);
   EXPECT_EQ(input_error([&] { pinv_weights(g, v, 1.0); }), expected);
   EXPECT_NO_THROW(design_weights(g, v, 1.0, WeightMethod::kMinNorm));
+}
+
+}  // namespace
+}  // namespace perron
+
+namespace perron {
+namespace {
+
+// design_row is the closed form of one row, from the row's own data: it reproduces
+// min_norm_weights bit for bit and solves that row's equation sum_j w_ij v_j = lambda v_i.
+TEST(DesignRow, IsTheRowOfTheFullDesignAndSolvesItsEquation) {
+  for (std::uint64_t seed = 1; seed <= 10; ++seed) {
+    std::mt19937_64 rng(4000 + seed);
+    const int n = std::uniform_int_distribution<int>(2, 300)(rng);
+    const Graph g = strong_graph(n, std::uniform_int_distribution<int>(0, 3 * n)(rng), rng);
+    const std::vector<double> v = random_target(n, rng);
+    const double lambda = std::uniform_real_distribution<double>(0.1, 10.0)(rng);
+    std::vector<double> full(static_cast<std::size_t>(g.num_links()));
+    min_norm_weights(g, v, lambda, full);
+    const auto offsets = g.row_offsets();
+    for (NodeIndex i = 0; i < n; ++i) {
+      std::vector<double> senders;
+      for (NodeIndex j : g.in_neighbours(i)) senders.push_back(v[static_cast<std::size_t>(j)]);
+      std::vector<double> row(senders.size());
+      design_row(lambda, v[static_cast<std::size_t>(i)], senders, row);
+      double wv = 0.0;
+      for (std::size_t k = 0; k < row.size(); ++k) {
+        EXPECT_EQ(row[k], full[static_cast<std::size_t>(offsets[static_cast<std::size_t>(i)]) + k]);
+        EXPECT_GT(row[k], 0.0);
+        wv += row[k] * senders[k];
+      }
+      EXPECT_NEAR(wv, lambda * v[static_cast<std::size_t>(i)],
+                  1e-13 * lambda * v[static_cast<std::size_t>(i)]);
+    }
+  }
+}
+
+TEST(DesignRow, ARedesignAfterALinkVanishesTouchesOnlyTheReceiversRow) {
+  // Drop one link j -> i: only row i changes, and design_row on i's remaining senders gives
+  // exactly the full design of the new graph.
+  std::mt19937_64 rng(4100);
+  const int n = 60;
+  const Graph g = strong_graph(n, 3 * n, rng);
+  const std::vector<double> v = random_target(n, rng);
+  std::vector<Link> links = g.links();
+  // Remove a link whose receiver keeps another sender and that leaves the graph strongly
+  // connected (the Hamiltonian backbone stays: drop a non-backbone one by trying).
+  for (std::size_t drop = 0; drop < links.size(); ++drop) {
+    std::vector<Link> kept = links;
+    kept.erase(kept.begin() + static_cast<std::ptrdiff_t>(drop));
+    const Graph h = Graph::from_links(g.ids(), kept);
+    if (!strongly_connected_components(h).strongly_connected()) continue;
+    const WeightDesign d = design_weights(h, v, 2.0);
+    const NodeIndex i = links[drop].target;
+    std::vector<double> senders;
+    for (NodeIndex j : h.in_neighbours(i)) senders.push_back(v[static_cast<std::size_t>(j)]);
+    std::vector<double> row(senders.size());
+    design_row(2.0, v[static_cast<std::size_t>(i)], senders, row);
+    const auto b = static_cast<std::size_t>(h.row_offsets()[static_cast<std::size_t>(i)]);
+    for (std::size_t k = 0; k < row.size(); ++k) EXPECT_EQ(row[k], d.weights[b + k]);
+    return;
+  }
+  FAIL() << "no removable link";
+}
+
+// Issue 6: certify_weights ignored perron_root's converged flag, and above the limit reported
+// the midpoint of the bracket from v as an "independent" root.
+TEST(DesignWeights, CertificateSaysWhetherTheIndependentCheckRanAndConverged) {
+  std::mt19937_64 rng(4200);
+  const Graph g = strong_graph(50, 150, rng);
+  const WeightDesign d = design_weights(g, random_target(50, rng), 1.5);
+  EXPECT_TRUE(d.certificate.independent_computed);
+  EXPECT_TRUE(d.certificate.independent_converged);
+  EXPECT_NEAR(d.certificate.perron_root, 1.5, 1e-12 * 1.5);
+  // Above the limit: the bracket only, no root and no left vector claimed.
+  const int n = kIndependentCertificateMaxNodes + 1;
+  std::vector<Link> ring;
+  for (int i = 0; i < n; ++i) ring.push_back({i, (i + 1) % n});
+  const Graph big = Graph::from_links(testing::numbered_ids(n, "r"), ring);
+  const WeightDesign db =
+      design_weights(big, std::vector<double>(static_cast<std::size_t>(n), 1.0), 1.0);
+  EXPECT_FALSE(db.certificate.independent_computed);
+  EXPECT_FALSE(db.certificate.independent_converged);
+  EXPECT_EQ(db.certificate.perron_root, 0.0);
+  EXPECT_TRUE(db.certificate.left_vector.empty());
+  EXPECT_EQ(db.certificate.perron_lower, 1.0);
+  EXPECT_EQ(db.certificate.perron_upper, 1.0);
+}
+
+// Issue 6: a subnormal lambda was accepted with a certificate contradicting itself, and targets
+// scaled to 1e154 failed later as "weight of link ..." without the agent.
+TEST(DesignWeightsErrors, UnrepresentableWeightsAreRefusedNamingTheValueAndAgent) {
+  std::mt19937_64 rng(4300);
+  const Graph g = strong_graph(6, 6, rng);
+  const std::vector<double> ones(6, 1.0);
+  const std::string sub = input_error([&] { design_weights(g, ones, 1e-310); });
+  EXPECT_NE(sub.find("1e-310"), std::string::npos) << sub;
+  EXPECT_NE(sub.find("subnormal"), std::string::npos) << sub;
+  // v_j^2 overflows s_i: the agent is named, as TargetRangeError.
+  std::vector<double> big = ones;
+  for (double& x : big) x = 1e154 * 2;
+  try {
+    design_weights(g, big, 1.0);
+    ADD_FAILURE() << "1e154-scale targets were accepted";
+  } catch (const TargetRangeError& e) {
+    EXPECT_GE(e.agent(), 0);
+    EXPECT_NE(std::string(e.what()).find("overflows"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("'" + g.id(e.agent()) + "'"), std::string::npos);
+  }
+  std::vector<double> tiny = ones;
+  for (double& x : tiny) x = 1e-170;
+  EXPECT_THROW(design_weights(g, tiny, 1.0), TargetRangeError);
+  // lambda v_i overflows (1e308 * 2 > DBL_MAX).
+  EXPECT_THROW(design_weights(g, std::vector<double>(6, 2.0), 1e308), TargetRangeError);
+  // The safe range still works at its ends, with a clean certificate.
+  for (const double scale : {1e-150, 1e150}) {
+    std::vector<double> v = ones;
+    for (std::size_t i = 0; i < v.size(); ++i) v[i] = scale * (1.0 + 0.1 * double(i));
+    const WeightDesign d = design_weights(g, v, 1.0);
+    EXPECT_LE(d.certificate.max_residual, 1e-12) << scale;
+    EXPECT_NEAR(d.certificate.perron_lower, 1.0, 1e-12);
+  }
 }
 
 }  // namespace

@@ -25,7 +25,12 @@ std::string describe_components(const Graph& graph, const StrongComponents& comp
 // Throws InputError("graph is not strongly connected: ...", file) unless strongly connected.
 void require_strongly_connected(const Graph& graph, const std::string& file = {});
 
-// The period of a strongly connected graph (gcd of its cycle lengths); primitive iff 1.
+// The period of a strongly connected graph: the gcd of its cycle lengths, i.e. the number p of
+// cyclic classes C_0..C_{p-1} with every link going from C_r to C_{r+1 mod p}. A single agent
+// has no cycle (the gcd of an empty set); its period is defined as 1, the number of its cyclic
+// classes, so that the period is always a valid modulus (but A = [0] is nilpotent, not
+// primitive: primitive iff period 1 and n >= 2). Throws InputError on a graph without agents.
+// On a graph that is not strongly connected the value is meaningless (0 when no cycle is met).
 NodeIndex graph_period(const Graph& graph);
 
 }  // namespace perron

@@ -686,7 +686,7 @@ PerronResult solve(const Csr& a, NodeIndex period, const PerronOptions& options)
       double qmin = std::numeric_limits<double>::infinity(), qmax = 0.0;
       for (std::size_t l = 0; l < classes.size0(); ++l) {
         const auto i = static_cast<std::size_t>(classes.order[l]);
-        const double q = a.row(c.x.data(), i) / c.x[i];
+        const double q = a.row_compensated(c.x.data(), i) / c.x[i];
         qmin = std::min(qmin, q);
         qmax = std::max(qmax, q);
       }

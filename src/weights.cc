@@ -182,11 +182,17 @@ WeightCertificate certify_weights(const Graph& graph, std::span<const double> ta
   // which for the designed weights is [lambda, lambda] up to rounding.
   double lo = INFINITY, hi = -INFINITY;
   for (std::size_t i = 0; i < n; ++i) {
-    double wv = 0.0;
+    // Compensated (Neumaier) sum: a hub's row has up to n - 1 terms, whose naive sum's rounding
+    // (~n eps) would widen the bracket beyond what the design itself is accurate to.
+    double wv = 0.0, comp = 0.0;
     for (auto k = offsets[i]; k < offsets[i + 1]; ++k) {
       const auto ku = static_cast<std::size_t>(k);
-      wv += weights[ku] * target[static_cast<std::size_t>(nbrs[ku])];
+      const double t = weights[ku] * target[static_cast<std::size_t>(nbrs[ku])];
+      const double u = wv + t;
+      comp += std::abs(wv) >= std::abs(t) ? (wv - u) + t : (t - u) + wv;
+      wv = u;
     }
+    wv += comp;
     const double lv = eigenvalue * target[i];
     c.max_residual = std::max(c.max_residual, std::abs(wv - lv) / lv);
     lo = std::min(lo, wv / target[i]);
@@ -200,11 +206,15 @@ WeightCertificate certify_weights(const Graph& graph, std::span<const double> ta
   // graph (strongly connected). Its own bounds must agree with the bracket above. Only
   // converged values are reported.
   c.independent_computed = true;
-  const PerronResult right = perron_root(graph, weights);
+  // A bounded budget: the check must not cost more than a few seconds where the graph is hard
+  // (a 10^5-agent feeder); when it runs out, the check reports "did not converge".
+  PerronOptions check;
+  check.max_iterations = kIndependentCheckMaxIterations;
+  const PerronResult right = perron_root(graph, weights, check);
   if (!right.converged) return c;
   // Left Perron vector u (u^T W = lambda u^T), scaled so that u . v = 1: the consensus value of
   // x' = (W / lambda - I) x is v (u . x0).
-  PerronResult left = left_perron_vector(graph, weights, target);
+  PerronResult left = left_perron_vector(graph, weights, target, check);
   if (!left.converged) return c;
   c.independent_converged = true;
   c.perron_root = right.root;

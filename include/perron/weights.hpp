@@ -34,6 +34,8 @@ inline constexpr LinkIndex kPinvMaxLinks = 4000;
 // rounding of that pass, but it is computed from v, the very vector the design was built for,
 // so it is a consistency check of the design, not an independent one.
 inline constexpr NodeIndex kIndependentCertificateMaxNodes = 200000;
+// The budget (PerronOptions::max_iterations) of each independent solve.
+inline constexpr int kIndependentCheckMaxIterations = 20000;
 
 struct WeightCertificate {
   double max_residual = 0.0;  // max_i |(W v)_i - lambda v_i| / (lambda v_i)

@@ -130,8 +130,7 @@ else()
     $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>
     $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)
 endif()
-# perron_root.cc uses Spectra (header-only) until its Arnoldi fallback is replaced.
-perron_link(perron_core PUBLIC perron_control Eigen3::Eigen PRIVATE fmt::fmt Spectra::Spectra)
+perron_link(perron_core PUBLIC perron_control Eigen3::Eigen PRIVATE fmt::fmt)
 perron_link(perron_sim PUBLIC perron_core
   PRIVATE Spectra::Spectra SUNDIALS::arkode SUNDIALS::kinsol SUNDIALS::nvecserial
           SUNDIALS::sunlinsolklu SUNDIALS::sunmatrixsparse fmt::fmt)

@@ -140,11 +140,11 @@ int run_analyze(const AnalyzeArgs& args) {
                        args.graph);
     }
     const std::vector<double> target = read_node_values(args.target, graph);
-    const PerronResult rho = perron_root(graph);
-    const WeightDesign d = design_weights(graph, target, rho.root);
+    const double rho = converged_root(perron_root(graph), "Perron root of " + args.graph);
+    const WeightDesign d = design_weights(graph, target, rho);
     const GraphAnalysis a = analyze_graph(graph, d, options, args.graph);
     j["nodes"] = graph.ids();
-    j["spectral_radius"] = rho.root;
+    j["spectral_radius"] = rho;
     j["leaderless"] = first_order_json(a.leaderless, options.rightmost_count);
     // Pinned first-order loop with one leader (b = 1), as in the paper's case.
     j["pinned"] = first_order_json(a.pinned, options.rightmost_count);

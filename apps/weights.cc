@@ -26,20 +26,8 @@ using nlohmann::json;
 
 struct WeightsArgs {
   std::string graph, target, method = "min-norm", format = "json";
-  std::optional<std::string> eigenvalue;  // parsed here, so that '' is refused, not defaulted
+  std::optional<double> eigenvalue;  // '' and non-finite values are refused by main's check
 };
-
-// A strictly parsed --eigenvalue: the whole text is one finite number.
-double parse_eigenvalue(const std::string& text) {
-  double value = 0.0;
-  const char* end = text.data() + text.size();
-  const auto [ptr, ec] = std::from_chars(text.data(), end, value);
-  if (text.empty() || ec != std::errc() || ptr != end || !std::isfinite(value)) {
-    throw InputError(
-        fmt::format("--eigenvalue must be a finite number > 0, got '{}'", printable(text)));
-  }
-  return value;
-}
 
 // A lone agent has no link: rho(Z) = 0 and W v = lambda v has no solution for lambda > 0.
 void refuse_single_agent(const Graph& graph, const std::string& file) {
@@ -69,8 +57,7 @@ int line_of_node(const std::string& path, const std::string& id) {
 }
 
 int run_weights(const WeightsArgs& args) {
-  const std::optional<double> given =
-      args.eigenvalue ? std::optional<double>(parse_eigenvalue(*args.eigenvalue)) : std::nullopt;
+  const std::optional<double> given = args.eigenvalue;
   const Graph graph = read_graph(args.graph);
   require_strongly_connected(graph, args.graph);
   refuse_single_agent(graph, args.graph);

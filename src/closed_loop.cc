@@ -14,6 +14,7 @@
 #include <omp.h>
 #endif
 
+#include "perron/connectivity.hpp"
 #include "perron/error.hpp"
 #include "perron/perron_root.hpp"
 
@@ -94,17 +95,15 @@ std::vector<double> closed_form_row_scales(const Graph& graph, const WeightDesig
   const auto offsets = graph.row_offsets();
   const auto nbrs = graph.in_neighbours();
   const double* v = d.target.data();
-  std::vector<double> row(n);
+  std::vector<double> row(n), senders;
   for (std::size_t i = 0; i < n; ++i) {
     const auto b = static_cast<std::size_t>(offsets[i]);
     const auto e = static_cast<std::size_t>(offsets[i + 1]);
-    double s = 0.0;
-    for (std::size_t k = b; k < e; ++k) {
-      const double vj = v[static_cast<std::size_t>(nbrs[k])];
-      s += vj * vj;
-    }
-    if (!(s > 0.0)) return {};
-    row[i] = v[i] / s;
+    senders.resize(e - b);
+    for (std::size_t k = b; k < e; ++k) senders[k - b] = v[static_cast<std::size_t>(nbrs[k])];
+    // The closed form's row (weights.hpp) for lambda = 1: the scaled weights w / l.
+    row[i] = design_row_scale(1.0, v[i], senders);
+    if (!std::isfinite(row[i]) || !(row[i] > 0.0)) return {};
     for (std::size_t k = b; k < e; ++k) {
       const double expected = row[i] * v[static_cast<std::size_t>(nbrs[k])];
       if (!(std::abs(scaled_weights[k] - expected) <= 1e-12 * std::abs(expected))) return {};
@@ -162,18 +161,28 @@ ClosedLoopModel build_closed_loop(Graph graph, std::vector<AgentParameters> agen
   validate_gains(gains);
   validate_agents(graph, agents);
   const auto n = static_cast<std::size_t>(graph.num_nodes());
-  const PerronResult rho = perron_root(graph);  // also checks strong connectivity
-  const double lambda = eigenvalue.value_or(rho.root);
+  // One connectivity pass and one Perron solve serve the three designs (each design would
+  // otherwise check the graph again and certify itself with two more Perron solves; the
+  // designs' residual and Collatz-Wielandt bracket are still computed, in one O(m) pass each).
+  require_strongly_connected(graph);
+  PerronOptions root_options;
+  root_options.check_strong_connectivity = false;
+  const double rho = converged_root(perron_root(graph, {}, root_options),
+                                    "Perron root of the communication graph");
+  const double lambda = eigenvalue.value_or(rho);
   std::vector<double> kappa(n), inv_kq(n), inv_kp(n);
   for (std::size_t i = 0; i < n; ++i) {
     kappa[i] = agents[i].kappa;
     inv_kq[i] = 1.0 / agents[i].droop_q;
     inv_kp[i] = 1.0 / agents[i].inv_capacity;
   }
-  WeightDesign dv = design_weights(graph, kappa, lambda);
-  WeightDesign dq = design_weights(graph, inv_kq, lambda);
-  WeightDesign dp = design_weights(graph, inv_kp, lambda);
-  ClosedLoopModel m = assemble_closed_loop(std::move(graph), std::move(agents), gains, rho.root,
+  DesignOptions design;
+  design.check_strong_connectivity = false;
+  design.independent_check = false;
+  WeightDesign dv = design_weights(graph, kappa, lambda, design);
+  WeightDesign dq = design_weights(graph, inv_kq, lambda, design);
+  WeightDesign dp = design_weights(graph, inv_kp, lambda, design);
+  ClosedLoopModel m = assemble_closed_loop(std::move(graph), std::move(agents), gains, rho,
                                            std::move(dv), std::move(dq), std::move(dp));
   [[maybe_unused]] const bool structured = enable_structured_path(m);
   assert(structured);

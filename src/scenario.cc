@@ -739,6 +739,10 @@ ClosedLoopModel scenario_model(const Scenario& scenario) {
   try {
     return build_closed_loop(scenario_graph(scenario), std::move(params), scenario.gains,
                              scenario.eigenvalue);
+  } catch (const TargetRangeError& e) {
+    // The weight design names the agent whose row it cannot represent.
+    const AgentSpec& a = scenario.agents[static_cast<std::size_t>(e.agent())];
+    throw InputError(e.what(), agents_file(scenario), a.line);
   } catch (const InputError& e) {
     if (!e.file().empty()) throw;  // already located (a link of the graph)
     if (const AgentSpec* a = agent_named_in(scenario, e.what()))

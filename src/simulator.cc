@@ -236,12 +236,15 @@ void SimulationOptions::validate(NodeIndex num_agents) const {
 // round-trip decimal form m 10^e (0.1 -> 1e-1), so t_3 for h = 0.1 is the double nearest to 0.3,
 // the same double a user's "time = 0.3" parses to, and it prints as 0.3 (k * 0.1 in binary is
 // 0.30000000000000004). Falls back to k * h when the decimal product does not fit 128 bits.
+// 128-bit integers (a GCC/Clang extension) hold the exact decimal product k m.
+__extension__ typedef unsigned __int128 uint128;
+
 double output_grid_time(long k, double h) {
   char buf[64];
   const auto res = std::to_chars(buf, buf + sizeof buf, h, std::chars_format::scientific);
   const std::string_view text(buf, static_cast<std::size_t>(res.ptr - buf));
   const std::size_t e_pos = text.find('e');
-  unsigned __int128 mantissa = 0;
+  uint128 mantissa = 0;
   int digits_after_point = 0;
   bool after_point = false;
   for (std::size_t c = 0; c < e_pos; ++c) {
@@ -255,13 +258,13 @@ double output_grid_time(long k, double h) {
   int exponent = 0;
   std::from_chars(text.data() + e_pos + 1, text.data() + text.size(), exponent);
   exponent -= digits_after_point;
-  const unsigned __int128 product = mantissa * static_cast<unsigned __int128>(k);
-  if (k < 0 || (k != 0 && product / static_cast<unsigned __int128>(k) != mantissa)) {
+  const uint128 product = mantissa * static_cast<uint128>(k);
+  if (k < 0 || (k != 0 && product / static_cast<uint128>(k) != mantissa)) {
     return static_cast<double>(k) * h;
   }
   char digits[64];
   int len = 0;
-  unsigned __int128 v = product;
+  uint128 v = product;
   do {
     digits[len++] = static_cast<char>('0' + static_cast<int>(v % 10));
     v /= 10;

@@ -91,7 +91,8 @@ void validate_range(const Graph& graph, std::span<const double> target, double e
   }
 }
 
-void validate_design(const Graph& graph, std::span<const double> target, double eigenvalue) {
+void validate_design(const Graph& graph, std::span<const double> target, double eigenvalue,
+                     bool check_strong_connectivity) {
   validate_target(graph, target, eigenvalue);
   if (eigenvalue < std::numeric_limits<double>::min()) {
     throw InputError(
@@ -99,7 +100,7 @@ void validate_design(const Graph& graph, std::span<const double> target, double 
                     "certificate would lose precision",
                     eigenvalue, std::numeric_limits<double>::min()));
   }
-  require_strongly_connected(graph);
+  if (check_strong_connectivity) require_strongly_connected(graph);
   // A strongly connected graph with n >= 2 gives every agent an in-neighbour (s_i > 0); a lone
   // agent has no link, so W = [0] and W v = lambda v has no solution for lambda > 0.
   if (graph.num_nodes() < 2) {
@@ -165,7 +166,8 @@ std::vector<double> pinv_weights(const Graph& graph, std::span<const double> tar
 }
 
 WeightCertificate certify_weights(const Graph& graph, std::span<const double> target,
-                                  double eigenvalue, std::span<const double> weights) {
+                                  double eigenvalue, std::span<const double> weights,
+                                  bool independent_check) {
   validate_target(graph, target, eigenvalue);
   if (weights.size() != static_cast<std::size_t>(graph.num_links())) {
     throw InputError(fmt::format("weights has {} values but the graph has {} links", weights.size(),
@@ -201,7 +203,7 @@ WeightCertificate certify_weights(const Graph& graph, std::span<const double> ta
   c.min_weight = weights.empty() ? 0.0 : *std::min_element(weights.begin(), weights.end());
   c.perron_lower = lo;
   c.perron_upper = hi;
-  if (graph.num_nodes() > kIndependentCertificateMaxNodes) return c;  // bracket only
+  if (!independent_check || graph.num_nodes() > kIndependentCertificateMaxNodes) return c;
   // rho(W) from scratch (not from v): perron_root validates the weights (> 0, finite) and the
   // graph (strongly connected). Its own bounds must agree with the bracket above. Only
   // converged values are reported.
@@ -224,17 +226,24 @@ WeightCertificate certify_weights(const Graph& graph, std::span<const double> ta
 
 WeightDesign design_weights(const Graph& graph, std::span<const double> target, double eigenvalue,
                             WeightMethod method) {
-  validate_design(graph, target, eigenvalue);
+  DesignOptions options;
+  options.method = method;
+  return design_weights(graph, target, eigenvalue, options);
+}
+
+WeightDesign design_weights(const Graph& graph, std::span<const double> target, double eigenvalue,
+                            const DesignOptions& options) {
+  validate_design(graph, target, eigenvalue, options.check_strong_connectivity);
   WeightDesign d;
   d.target.assign(target.begin(), target.end());
   d.eigenvalue = eigenvalue;
-  if (method == WeightMethod::kPinv) {
+  if (options.method == WeightMethod::kPinv) {
     d.weights = pinv_weights(graph, target, eigenvalue);
   } else {
     d.weights.resize(static_cast<std::size_t>(graph.num_links()));
     min_norm_weights(graph, target, eigenvalue, d.weights);
   }
-  d.certificate = certify_weights(graph, target, eigenvalue, d.weights);
+  d.certificate = certify_weights(graph, target, eigenvalue, d.weights, options.independent_check);
   return d;
 }
 

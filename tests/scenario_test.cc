@@ -243,9 +243,14 @@ TEST(Scenario, ExtremeValuesAreBlamedOnTheAgentsLine) {
   expect_error(edit("droop_q = 0.5", "droop_q = 1e-320"), 7, "agent 'a': target 1/droop_q = inf");
   expect_error(edit("inv_capacity = 0.25", "inv_capacity = 1e155"), 13,
                "agent 'b': target 1/inv_capacity = 1e-155");
-  // The bound is sqrt(DBL_MAX / n): for two agents 1e154 is inside and the model builds.
+  // Each value inside its own bound sqrt(DBL_MAX / n), but together they make agent 'a''s
+  // smallest weight underflow (w = v_a v_b / s_a with s_a = 8.1e307): the design refuses it, and
+  // the error still carries agent 'a''s line in the scenario file.
   const Scenario s = parse_scenario(edit("kappa = 1.1", "kappa = 9e153"), "ok.toml");
-  EXPECT_NO_THROW(scenario_model(s));
+  const InputError e = testing::expect_input_error([&] { scenario_model(s); });
+  EXPECT_EQ(e.file(), "ok.toml");
+  EXPECT_EQ(e.line(), s.agents[0].line);
+  EXPECT_NE(std::string(e.what()).find("agent 'a'"), std::string::npos) << e.what();
 }
 
 TEST_F(ScenarioFiles, ExtremeValuesInAgentsCsvNameItsLine) {

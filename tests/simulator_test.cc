@@ -11,6 +11,7 @@
 #include <tuple>
 #include <unsupported/Eigen/MatrixFunctions>
 
+#include "perron/perron_root.hpp"
 #include "perron/report.hpp"
 #include "perron/scenario.hpp"
 #include "test_support.hpp"
@@ -152,7 +153,10 @@ TEST(Simulator, ReactiveLoopConservesLeftPerronProjection) {
   const ClosedLoopModel m = scenario_model(s);
   const SimulationResult r = simulate(m, initial_state(s, m), scenario_options(s, m));
   ASSERT_TRUE(r.completed);
-  const auto& u = m.reactive_design.certificate.left_vector;
+  // u: the left Perron vector of the reactive weights, u . v = 1 (computed here: the model's
+  // designs carry no independent certificate).
+  const std::vector<double> u =
+      left_perron_vector(m.graph, m.reactive_design.weights, m.reactive_design.target).vector;
   auto project = [&](const std::vector<double>& row) {
     double acc = 0.0;
     for (int i = 0; i < 4; ++i)

@@ -71,9 +71,9 @@ const char* kTarget = "node,value\n1,1.12\n2,1.05\n3,1.01\n4,1.1\n";
 TEST_F(WeightsCli, EmptyEigenvalueIsRefusedNotDefaulted) {
   const std::string g = file("g.csv", kEdges), t = file("t.csv", kTarget);
   expect_input_error(perron("weights --graph " + g + " --target " + t + " --eigenvalue ''"),
-                     "--eigenvalue", "got ''");
+                     "--eigenvalue", "empty value");
   expect_input_error(perron("weights --graph " + g + " --target " + t + " --eigenvalue 2x"),
-                     "--eigenvalue", "got '2x'");
+                     "", "--eigenvalue = 2x");
   const CliRun ok = perron("weights --graph " + g + " --target " + t + " --eigenvalue 2.5");
   ASSERT_EQ(ok.code, 0) << ok.err;
   EXPECT_EQ(json::parse(ok.out)["eigenvalue"].get<double>(), 2.5);
@@ -101,7 +101,7 @@ TEST_F(WeightsCli, TargetsThatOverflowTheDesignNameTheTargetFileAndLine) {
 
 TEST_F(WeightsCli, SingleAgentIsRefusedByBothCommands) {
   const std::string g =
-      file("one.mtx", "%%MatrixMarket matrix coordinate pattern general\n1 1 0\n");
+      file("one.mtx", "%%MatrixMarket matrix coordinate pattern general\n1 1 1\n1 1\n");
   const std::string t = file("t.csv", "node,value\n1,1\n");
   expect_input_error(perron("centrality --graph " + g), g + ":", "single agent");
   expect_input_error(perron("weights --graph " + g + " --target " + t), g + ":", "single agent");

@@ -81,17 +81,34 @@ struct WeightDesign {
 WeightDesign design_weights(const Graph& graph, std::span<const double> target, double eigenvalue,
                             WeightMethod method = WeightMethod::kMinNorm);
 
+// For callers that design several loops on one graph (build_closed_loop designs three): the
+// graph's strong connectivity, established once by the caller, is not checked again, and the
+// independent check of the certificate (two Perron solves on W) can be left out; the residual
+// and the Collatz-Wielandt bracket of v (one O(m) pass) are always computed.
+struct DesignOptions {
+  WeightMethod method = WeightMethod::kMinNorm;
+  bool check_strong_connectivity = true;
+  bool independent_check = true;
+};
+WeightDesign design_weights(const Graph& graph, std::span<const double> target, double eigenvalue,
+                            const DesignOptions& options);
+
 // One agent's row of the closed form, from its own data only:
 //     w_ij = lambda v_i v_j / s_i,   s_i = sum_{j in N_i} v_j^2,
 // with sender_targets[k] = v_j of the k-th sender (in-neighbour) j and weights_out[k] its
 // weight (same order, same size, at least one sender). The rows of M w = lambda v decouple, so
 // this is the row of the minimum-norm solution; a re-design after a link appears or vanishes
 // recomputes only the rows of the receivers concerned. No validation (see design_weights).
-inline void design_row(double eigenvalue, double own_target, std::span<const double> sender_targets,
-                       std::span<double> weights_out) {
+// The row's common factor c_i = lambda v_i / s_i (so that w_ij = c_i v_j).
+inline double design_row_scale(double eigenvalue, double own_target,
+                               std::span<const double> sender_targets) {
   double s = 0.0;
   for (const double vj : sender_targets) s += vj * vj;
-  const double c = eigenvalue * own_target / s;  // w_ij = (lambda v_i / s_i) v_j
+  return eigenvalue * own_target / s;
+}
+inline void design_row(double eigenvalue, double own_target, std::span<const double> sender_targets,
+                       std::span<double> weights_out) {
+  const double c = design_row_scale(eigenvalue, own_target, sender_targets);
   for (std::size_t k = 0; k < sender_targets.size(); ++k) weights_out[k] = c * sender_targets[k];
 }
 
@@ -102,8 +119,10 @@ void min_norm_weights(const Graph& graph, std::span<const double> target, double
 std::vector<double> pinv_weights(const Graph& graph, std::span<const double> target,
                                  double eigenvalue);
 
-// The certificate of a given weight vector.
+// The certificate of a given weight vector (without the independent check when
+// `independent_check` is false: independent_computed is then false).
 WeightCertificate certify_weights(const Graph& graph, std::span<const double> target,
-                                  double eigenvalue, std::span<const double> weights);
+                                  double eigenvalue, std::span<const double> weights,
+                                  bool independent_check = true);
 
 }  // namespace perron

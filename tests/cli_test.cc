@@ -9,6 +9,7 @@
 #include <sstream>
 #include <string>
 
+#include "cli_support.hpp"
 #include "perron/atomic_file.hpp"
 #include "perron/generators.hpp"
 #include "perron/scenario.hpp"
@@ -18,50 +19,9 @@ namespace {
 namespace fs = std::filesystem;
 using nlohmann::json;
 
-struct CliRun {
-  int code = -1;
-  std::string out, err;
-};
+using perron::testing::CliRun;
 
-class Cli : public ::testing::Test {
- protected:
-  void SetUp() override {
-    dir_ = fs::temp_directory_path() /
-           ("perron-cli-" + std::to_string(::getpid()) + "-" +
-            ::testing::UnitTest::GetInstance()->current_test_info()->name());
-    fs::remove_all(dir_);
-    fs::create_directories(dir_);
-  }
-  void TearDown() override { fs::remove_all(dir_); }
-
-  std::string file(const std::string& name, const std::string& contents) {
-    const fs::path p = dir_ / name;
-    std::ofstream(p) << contents;
-    return p.string();
-  }
-
-  CliRun perron(const std::string& args) {
-    const std::string out = (dir_ / "stdout.txt").string(), err = (dir_ / "stderr.txt").string();
-    const std::string cmd = std::string(PERRON_CLI) + " " + args + " >" + out + " 2>" + err;
-    const int status = std::system(cmd.c_str());
-    CliRun r;
-    r.code = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
-    r.out = perron::read_file(out);
-    r.err = perron::read_file(err);
-    return r;
-  }
-
-  // Bad input: exit 2 and exactly one line "perron: error: <prefix>...".
-  void expect_input_error(const CliRun& r, const std::string& prefix,
-                          const std::string& fragment = "") {
-    EXPECT_EQ(r.code, 2) << r.err;
-    EXPECT_EQ(r.err.rfind("perron: error: " + prefix, 0), 0u) << r.err;
-    EXPECT_EQ(std::count(r.err.begin(), r.err.end(), '\n'), 1) << r.err;
-    EXPECT_NE(r.err.find(fragment), std::string::npos) << r.err;
-  }
-
-  fs::path dir_;
-};
+class Cli : public perron::testing::CliFixture {};
 
 const char* kEdges = "source,target\n1,2\n2,3\n3,4\n4,1\n1,3\n";
 const char* kTarget = "node,value\n1,1.12\n2,1.05\n3,1.01\n4,1.1\n";

@@ -19,6 +19,7 @@
 #include <random>
 #include <vector>
 
+#include "model_support.hpp"
 #include "perron/closed_loop.hpp"
 #include "perron/comm/link.hpp"
 #include "perron/comm/mailbox.hpp"
@@ -30,27 +31,10 @@ namespace perron::comm {
 namespace {
 
 ClosedLoopModel random_model(int n, int leaders, std::mt19937_64& rng) {
-  Graph g = testing::random_strong_graph(n, 2 * n, rng);
-  std::uniform_real_distribution<double> u(0.3, 1.5);
-  std::vector<AgentParameters> agents(static_cast<std::size_t>(n));
-  for (int i = 0; i < n; ++i) {
-    auto& a = agents[static_cast<std::size_t>(i)];
-    a.kappa = u(rng);
-    a.droop_q = u(rng);
-    a.inv_capacity = u(rng);
-    a.pinning_gain = i < leaders ? u(rng) : 0.0;
-    a.reference = 0.9 + 0.2 * u(rng);
-  }
-  const ControlGains gains{u(rng) * 3, u(rng) * 3, u(rng) * 3, u(rng) * 3, u(rng) * 10, 1.0};
-  return build_closed_loop(std::move(g), agents, gains);
+  return testing::random_model_on(testing::random_strong_graph(n, 2 * n, rng), leaders, rng);
 }
 
-std::vector<double> random_state(const ClosedLoopModel& m, std::mt19937_64& rng) {
-  std::uniform_real_distribution<double> u(-1.0, 1.0);
-  std::vector<double> x(m.state_size());
-  for (double& v : x) v = u(rng);
-  return x;
-}
+using testing::random_state;
 
 struct Delivery {
   NodeIndex receiver;

@@ -13,63 +13,23 @@
 #include <sstream>
 #include <string>
 
+#include "cli_support.hpp"
 #include "perron/atomic_file.hpp"
 
 namespace {
 
 namespace fs = std::filesystem;
 
-struct CliRun {
-  int code = -1;
-  std::string out, err;
-};
+using perron::testing::CliRun;
 
-class OutputFiles : public ::testing::Test {
+class OutputFiles : public perron::testing::CliFixture {
  protected:
-  void SetUp() override {
-    dir_ = fs::temp_directory_path() /
-           ("perron-output-" + std::to_string(::getpid()) + "-" +
-            ::testing::UnitTest::GetInstance()->current_test_info()->name());
-    fs::remove_all(dir_);
-    fs::create_directories(dir_);
-  }
-  void TearDown() override { fs::remove_all(dir_); }
-
-  std::string file(const std::string& name, const std::string& contents) {
-    const fs::path p = dir_ / name;
-    std::ofstream(p, std::ios::binary) << contents;
-    return p.string();
-  }
-
-  CliRun run(const std::string& command) {
-    const std::string out = (dir_ / "stdout.txt").string(), err = (dir_ / "stderr.txt").string();
-    const std::string cmd = command + " >" + out + " 2>" + err;
-    const int status = std::system(cmd.c_str());
-    CliRun r;
-    r.code = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
-    r.out = perron::read_file(out);
-    r.err = perron::read_file(err);
-    return r;
-  }
-  CliRun perron(const std::string& args) { return run(std::string(PERRON_CLI) + " " + args); }
-
-  // Exit `code` and exactly one line "perron: error: <prefix>...".
-  static void expect_one_line(const CliRun& r, int code, const std::string& prefix,
-                              const std::string& fragment = "") {
-    EXPECT_EQ(r.code, code) << r.err;
-    EXPECT_EQ(r.err.rfind("perron: error: " + prefix, 0), 0u) << r.err;
-    EXPECT_EQ(std::count(r.err.begin(), r.err.end(), '\n'), 1) << r.err;
-    EXPECT_NE(r.err.find(fragment), std::string::npos) << r.err;
-  }
-
   std::vector<std::string> listing(const fs::path& dir) const {
     std::vector<std::string> names;
     for (const auto& entry : fs::directory_iterator(dir)) names.push_back(entry.path().filename());
     std::sort(names.begin(), names.end());
     return names;
   }
-
-  fs::path dir_;
 };
 
 TEST_F(OutputFiles, PairStaysTogetherWhenSummaryCannotBeReplaced) {

@@ -11,6 +11,7 @@
 #include <nlohmann/json.hpp>
 #include <string>
 
+#include "cli_support.hpp"
 #include "perron/atomic_file.hpp"
 
 namespace {
@@ -18,51 +19,16 @@ namespace {
 namespace fs = std::filesystem;
 using nlohmann::json;
 
-struct CliRun {
-  int code = -1;
-  std::string out, err;
-};
+using perron::testing::CliRun;
 
-// The process-running fixture of cli_test.cc.
-class WeightsCli : public ::testing::Test {
+class WeightsCli : public perron::testing::CliFixture {
  protected:
-  void SetUp() override {
-    dir_ = fs::temp_directory_path() /
-           ("perron-weights-cli-" + std::to_string(::getpid()) + "-" +
-            ::testing::UnitTest::GetInstance()->current_test_info()->name());
-    fs::remove_all(dir_);
-    fs::create_directories(dir_);
-  }
-  void TearDown() override { fs::remove_all(dir_); }
-
-  std::string file(const std::string& name, const std::string& contents) {
-    const fs::path p = dir_ / name;
-    std::ofstream(p) << contents;
-    return p.string();
-  }
-
-  CliRun perron(const std::string& args) {
-    const std::string out = (dir_ / "stdout.txt").string(), err = (dir_ / "stderr.txt").string();
-    const std::string cmd = std::string(PERRON_CLI) + " " + args + " >" + out + " 2>" + err;
-    const int status = std::system(cmd.c_str());
-    CliRun r;
-    r.code = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
-    r.out = perron::read_file(out);
-    r.err = perron::read_file(err);
-    return r;
-  }
-
-  // Bad input: exit 2 and exactly one line "perron: error: <prefix>...".
-  void expect_input_error(const CliRun& r, const std::string& prefix,
-                          const std::string& fragment = "") {
-    EXPECT_EQ(r.code, 2) << r.err;
-    EXPECT_EQ(r.err.rfind("perron: error: " + prefix, 0), 0u) << r.err;
-    EXPECT_EQ(std::count(r.err.begin(), r.err.end(), '\n'), 1) << r.err;
-    EXPECT_NE(r.err.find(fragment), std::string::npos) << r.err;
+  // Bad input: exit 2, one line, and nothing on stdout.
+  static void expect_input_error(const CliRun& r, const std::string& prefix,
+                                 const std::string& fragment = "") {
+    CliFixture::expect_input_error(r, prefix, fragment);
     EXPECT_TRUE(r.out.empty()) << r.out;
   }
-
-  fs::path dir_;
 };
 
 const char* kEdges = "source,target\n1,2\n2,3\n3,4\n4,1\n1,3\n";
@@ -72,8 +38,8 @@ TEST_F(WeightsCli, EmptyEigenvalueIsRefusedNotDefaulted) {
   const std::string g = file("g.csv", kEdges), t = file("t.csv", kTarget);
   expect_input_error(perron("weights --graph " + g + " --target " + t + " --eigenvalue ''"),
                      "--eigenvalue", "empty value");
-  expect_input_error(perron("weights --graph " + g + " --target " + t + " --eigenvalue 2x"),
-                     "", "--eigenvalue = 2x");
+  expect_input_error(perron("weights --graph " + g + " --target " + t + " --eigenvalue 2x"), "",
+                     "--eigenvalue = 2x");
   const CliRun ok = perron("weights --graph " + g + " --target " + t + " --eigenvalue 2.5");
   ASSERT_EQ(ok.code, 0) << ok.err;
   EXPECT_EQ(json::parse(ok.out)["eigenvalue"].get<double>(), 2.5);

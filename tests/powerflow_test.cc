@@ -240,35 +240,59 @@ cd load_at(const Load& d, double v) {
   return {d.p * (fp.z * v * v + fp.i * v + fp.p), d.q * (fq.z * v * v + fq.i * v + fq.p)};
 }
 
+// The reported bus voltages as phasors (p.u.).
+std::vector<cd> bus_phasors(const PowerFlowResult& r) {
+  std::vector<cd> v(r.buses.size());
+  for (std::size_t i = 0; i < v.size(); ++i) {
+    v[i] = std::polar(r.buses[i].vm_pu, r.buses[i].va_deg * std::numbers::pi / 180.0);
+  }
+  return v;
+}
+
+// Currents injected into the lines at each bus, I = Y V line by line (pi model), and the
+// lines' losses.
+struct LineFlows {
+  std::vector<cd> current;
+  cd losses = 0.0;
+};
+LineFlows line_flows(const Network& net, const std::vector<cd>& v) {
+  LineFlows f{std::vector<cd>(v.size(), 0.0), 0.0};
+  for (const Line& l : net.lines()) {
+    const cd y = 1.0 / cd(l.r, l.x), hb(0.0, l.b / 2);
+    const cd i_from = y * (v[l.from] - v[l.to]) + hb * v[l.from];
+    const cd i_to = y * (v[l.to] - v[l.from]) + hb * v[l.to];
+    f.current[l.from] += i_from;
+    f.current[l.to] += i_to;
+    f.losses += v[l.from] * std::conj(i_from) + v[l.to] * std::conj(i_to);
+  }
+  return f;
+}
+
+// The power the loads consume at each bus at these voltages, and in total.
+struct Consumption {
+  std::vector<cd> at_bus;
+  cd total = 0.0;
+};
+Consumption consumption(const Network& net, const std::vector<cd>& v) {
+  Consumption c{std::vector<cd>(v.size(), 0.0), 0.0};
+  for (const Load& d : net.loads()) {
+    const cd s = load_at(d, std::abs(v[d.bus]));
+    c.at_bus[d.bus] += s;
+    c.total += s;
+  }
+  return c;
+}
+
 // Checks a converged result against the network equations in complex form, and the balance
 // S_slack = S_load + S_losses with the losses from the line flows.
 void expect_solves_network(const Network& net, const PowerFlowResult& r, double tol) {
   ASSERT_TRUE(r.converged) << r.reason;
   const int n = net.num_buses();
   ASSERT_EQ(static_cast<int>(r.buses.size()), n);
-  std::vector<cd> v(static_cast<std::size_t>(n));
-  for (int i = 0; i < n; ++i) {
-    v[i] = std::polar(r.buses[i].vm_pu, r.buses[i].va_deg * std::numbers::pi / 180.0);
-  }
+  const std::vector<cd> v = bus_phasors(r);
   EXPECT_NEAR(std::abs(v[net.slack()]), net.slack_vm(), 1e-14);
-  // Currents injected into the network at each bus, I = Y V, line by line (pi model).
-  std::vector<cd> current(static_cast<std::size_t>(n), 0.0);
-  cd losses = 0.0;
-  for (const Line& l : net.lines()) {
-    const cd y = 1.0 / cd(l.r, l.x), hb(0.0, l.b / 2);
-    const cd i_from = y * (v[l.from] - v[l.to]) + hb * v[l.from];
-    const cd i_to = y * (v[l.to] - v[l.from]) + hb * v[l.to];
-    current[l.from] += i_from;
-    current[l.to] += i_to;
-    losses += v[l.from] * std::conj(i_from) + v[l.to] * std::conj(i_to);
-  }
-  std::vector<cd> consumed(static_cast<std::size_t>(n), 0.0);
-  cd total_load = 0.0;
-  for (const Load& d : net.loads()) {
-    const cd s = load_at(d, std::abs(v[d.bus]));
-    consumed[d.bus] += s;
-    total_load += s;
-  }
+  const auto [current, losses] = line_flows(net, v);
+  const auto [consumed, total_load] = consumption(net, v);
   for (int i = 0; i < n; ++i) {
     if (i == net.slack()) continue;
     const cd injected = v[i] * std::conj(current[i]);
@@ -547,20 +571,8 @@ void expect_solves_droop_network(const Network& net, const PowerFlowResult& r, d
   ASSERT_TRUE(r.converged) << r.reason;
   const int nb = net.num_buses();
   ASSERT_EQ(r.inverters.size(), net.inverters().size());
-  std::vector<cd> v(static_cast<std::size_t>(nb));
-  for (int i = 0; i < nb; ++i) {
-    v[i] = std::polar(r.buses[i].vm_pu, r.buses[i].va_deg * std::numbers::pi / 180.0);
-  }
-  std::vector<cd> current(static_cast<std::size_t>(nb), 0.0);  // into the network at each bus
-  cd losses = 0.0;
-  for (const Line& l : net.lines()) {
-    const cd y = 1.0 / cd(l.r, l.x), hb(0.0, l.b / 2);
-    const cd i_from = y * (v[l.from] - v[l.to]) + hb * v[l.from];
-    const cd i_to = y * (v[l.to] - v[l.from]) + hb * v[l.to];
-    current[l.from] += i_from;
-    current[l.to] += i_to;
-    losses += v[l.from] * std::conj(i_from) + v[l.to] * std::conj(i_to);
-  }
+  const std::vector<cd> v = bus_phasors(r);
+  auto [current, losses] = line_flows(net, v);  // current: into the network at each bus
   cd generated = 0.0;
   const bool islanded = net.mode() == NetworkMode::kIslanded;
   for (std::size_t j = 0; j < net.inverters().size(); ++j) {
@@ -581,13 +593,7 @@ void expect_solves_droop_network(const Network& net, const PowerFlowResult& r, d
   }
   if (islanded) EXPECT_NEAR(r.inverters[0].internal_angle_deg, 0.0, 1e-12);  // the reference
   if (!islanded) EXPECT_EQ(r.frequency_pu, 1.0);
-  std::vector<cd> consumed(static_cast<std::size_t>(nb), 0.0);
-  cd total_load = 0.0;
-  for (const Load& d : net.loads()) {
-    const cd s = load_at(d, std::abs(v[d.bus]));
-    consumed[d.bus] += s;
-    total_load += s;
-  }
+  const auto [consumed, total_load] = consumption(net, v);
   for (int i = 0; i < nb; ++i) {
     if (i == net.slack()) continue;
     EXPECT_NEAR(std::abs(v[i] * std::conj(current[i]) + consumed[i]), 0.0, tol)

@@ -34,29 +34,25 @@ bool fractions_ok(const ZipFractions& f) {
 
 }  // namespace
 
-ZipFractions Network::p_fractions(const Load& load) {
-  switch (load.model) {
+namespace {
+
+// The (z, i, p) fractions of a load model; `zip` is the load's own for a ZIP load.
+ZipFractions fractions(LoadModel model, const ZipFractions& zip) {
+  switch (model) {
     case LoadModel::kPower:
       return {0.0, 0.0, 1.0};
     case LoadModel::kImpedance:
       return {1.0, 0.0, 0.0};
     case LoadModel::kZip:
-      return load.zip_p;
+      return zip;
   }
   return {0.0, 0.0, 1.0};
 }
 
-ZipFractions Network::q_fractions(const Load& load) {
-  switch (load.model) {
-    case LoadModel::kPower:
-      return {0.0, 0.0, 1.0};
-    case LoadModel::kImpedance:
-      return {1.0, 0.0, 0.0};
-    case LoadModel::kZip:
-      return load.zip_q;
-  }
-  return {0.0, 0.0, 1.0};
-}
+}  // namespace
+
+ZipFractions Network::p_fractions(const Load& load) { return fractions(load.model, load.zip_p); }
+ZipFractions Network::q_fractions(const Load& load) { return fractions(load.model, load.zip_q); }
 
 Network::Network(NetworkSpec spec) : spec_(std::move(spec)) {
   const auto& src = spec_.source;

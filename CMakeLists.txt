@@ -17,11 +17,16 @@ include(GNUInstallDirs)
 
 find_package(Eigen3 3.4 REQUIRED NO_MODULE)
 find_package(Spectra REQUIRED)
-find_package(SUNDIALS REQUIRED COMPONENTS arkode kinsol nvecserial sunlinsolklu sunmatrixsparse)
+find_package(SUNDIALS REQUIRED COMPONENTS arkode cvode ida kinsol nvecserial sunlinsolklu
+             sunmatrixsparse)
 find_package(tomlplusplus REQUIRED)
 find_package(nlohmann_json 3 REQUIRED)
 find_package(CLI11 REQUIRED)
 find_package(fmt REQUIRED)
+# The runtime (one process per BESS): ZeroMQ between agents, Modbus TCP to the inverter.
+find_package(cppzmq REQUIRED)
+find_package(PkgConfig REQUIRED)
+pkg_check_modules(LIBMODBUS REQUIRED IMPORTED_TARGET libmodbus)
 
 if(PERRON_SANITIZE)
   add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=all)
@@ -65,8 +70,10 @@ endif()
 #   perron::sim      closed loop, stability analysis, simulator, network plant and power flow
 #                    (src/network/): + SUNDIALS (ARKODE, KINSOL, KLU), Spectra
 #   perron::perron   scenarios, reports, plotting bridge, pipeline benchmark: + toml++, json
-# New files in src/ belong to perron::perron unless listed below (or under src/comm/,
-# src/runtime/: perron::control; src/network/: perron::sim).
+#   perron::runtime  agent processes, designer, plant server: + ZeroMQ (cppzmq), libmodbus
+# New files in src/ belong to perron::perron unless listed below (or under src/comm/:
+# perron::control; src/network/, src/sim/, src/analysis/: perron::sim; src/runtime/:
+# perron::runtime).
 set(PERRON_CORE_MODULES graph graph_io connectivity perron_root weights generators atomic_file)
 set(PERRON_SIM_MODULES closed_loop stability model_stability simulator)
 find_package(OpenMP)
@@ -74,15 +81,19 @@ set(PERRON_CONTROL_SOURCES "")
 set(PERRON_CORE_SOURCES "")
 set(PERRON_SIM_SOURCES "")
 set(PERRON_IO_SOURCES "")
+set(PERRON_RUNTIME_SOURCES "")
 if(PERRON_DEV_MODULES)
   set(PERRON_IO_SOURCES ${PERRON_SOURCES})  # one library of whatever is being worked on
 else()
   foreach(f ${PERRON_SOURCES})
     get_filename_component(name ${f} NAME_WE)
     get_filename_component(dir ${f} DIRECTORY)
-    if(dir MATCHES "/src/(comm|runtime)$")
+    if(dir MATCHES "/src/comm$")
       list(APPEND PERRON_CONTROL_SOURCES ${f})
-    elseif(dir MATCHES "/src/network$")  # the physical network plant and power flow
+    elseif(dir MATCHES "/src/runtime$")
+      list(APPEND PERRON_RUNTIME_SOURCES ${f})
+    elseif(dir MATCHES "/src/(network|sim|analysis)$")  # network plant, agent-level simulator,
+                                                         # sampled-data and delay certificates
       list(APPEND PERRON_SIM_SOURCES ${f})
     elseif(name IN_LIST PERRON_CORE_MODULES)
       list(APPEND PERRON_CORE_SOURCES ${f})
@@ -110,6 +121,7 @@ perron_component(perron_control "${PERRON_CONTROL_SOURCES}")
 perron_component(perron_core "${PERRON_CORE_SOURCES}")
 perron_component(perron_sim "${PERRON_SIM_SOURCES}")
 perron_component(perron "${PERRON_IO_SOURCES}")
+perron_component(perron_runtime "${PERRON_RUNTIME_SOURCES}")
 # PUBLIC for libraries with sources, INTERFACE otherwise.
 function(perron_link target)
   get_target_property(type ${target} TYPE)
@@ -132,8 +144,8 @@ else()
 endif()
 perron_link(perron_core PUBLIC perron_control Eigen3::Eigen PRIVATE fmt::fmt)
 perron_link(perron_sim PUBLIC perron_core
-  PRIVATE Spectra::Spectra SUNDIALS::arkode SUNDIALS::kinsol SUNDIALS::nvecserial
-          SUNDIALS::sunlinsolklu SUNDIALS::sunmatrixsparse fmt::fmt)
+  PRIVATE Spectra::Spectra SUNDIALS::arkode SUNDIALS::cvode SUNDIALS::ida SUNDIALS::kinsol
+          SUNDIALS::nvecserial SUNDIALS::sunlinsolklu SUNDIALS::sunmatrixsparse fmt::fmt)
 perron_link(perron PUBLIC perron_sim
   PRIVATE tomlplusplus::tomlplusplus nlohmann_json::nlohmann_json fmt::fmt)
 target_compile_definitions(perron PRIVATE
@@ -141,17 +153,23 @@ target_compile_definitions(perron PRIVATE
 add_library(perron::control ALIAS perron_control)
 add_library(perron::core ALIAS perron_core)
 add_library(perron::sim ALIAS perron_sim)
+perron_link(perron_runtime PUBLIC perron
+  PRIVATE cppzmq PkgConfig::LIBMODBUS fmt::fmt nlohmann_json::nlohmann_json
+          tomlplusplus::tomlplusplus)
 add_library(perron::perron ALIAS perron)
+add_library(perron::runtime ALIAS perron_runtime)
 set_target_properties(perron_control PROPERTIES EXPORT_NAME control)
 set_target_properties(perron_core PROPERTIES EXPORT_NAME core)
 set_target_properties(perron_sim PROPERTIES EXPORT_NAME sim)
+set_target_properties(perron_runtime PROPERTIES EXPORT_NAME runtime)
 
 if(NOT PERRON_DEV_MODULES)
 file(GLOB PERRON_CLI_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/apps/*.cc)
 add_executable(perron_cli ${PERRON_CLI_SOURCES})
 set_target_properties(perron_cli PROPERTIES OUTPUT_NAME perron)
 target_compile_options(perron_cli PRIVATE -Wall -Wextra -Wpedantic)
-target_link_libraries(perron_cli PRIVATE perron CLI11::CLI11 fmt::fmt nlohmann_json::nlohmann_json)
+target_link_libraries(perron_cli PRIVATE perron perron_runtime CLI11::CLI11 fmt::fmt
+  nlohmann_json::nlohmann_json)
 
 install(TARGETS perron_cli RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
 # The build tree's CLI (in this directory) finds the plotting module in ./python, copied at build
@@ -167,7 +185,7 @@ add_dependencies(perron_cli perron_python_module)
 endif()
 # One export set per component, so that find_package(perron COMPONENTS core) loads (and finds
 # the dependencies of) only what it asks for (cmake/perronConfig.cmake.in).
-foreach(c control core sim perron)
+foreach(c control core sim perron runtime)
   set(t perron_${c})
   if(c STREQUAL "perron")
     set(t perron)
@@ -191,8 +209,15 @@ install(FILES ${CMAKE_CURRENT_BINARY_DIR}/perronConfig.cmake
               ${CMAKE_CURRENT_BINARY_DIR}/perronConfigVersion.cmake
   DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/perron)
 
+# The Python module (issue 10): python/CMakeLists.txt, built when pybind11 is found.
+option(PERRON_BUILD_PYTHON "Build the pybind11 module" ON)
 if(PERRON_BUILD_TESTS)
   enable_testing()
+endif()
+if(PERRON_BUILD_PYTHON AND NOT PERRON_DEV_MODULES AND EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/python/CMakeLists.txt)
+  add_subdirectory(python)
+endif()
+if(PERRON_BUILD_TESTS)
   add_subdirectory(tests)
 endif()
 if(PERRON_BUILD_BENCH AND NOT PERRON_DEV_MODULES)

@@ -5,7 +5,8 @@ packages=(
   build-essential cmake git
   libeigen3-dev libspectra-dev libsundials-dev libsuitesparse-dev libtomlplusplus-dev nlohmann-json3-dev
   libcli11-dev libfmt-dev libgtest-dev librapidcheck-dev libbenchmark-dev
-  python3 python3-matplotlib python3-numpy python3-scipy python3-networkx
+  python3 python3-dev python3-matplotlib python3-numpy python3-scipy python3-networkx python3-pytest
+  libzmq3-dev cppzmq-dev libmodbus-dev pybind11-dev
 )
 missing=()
 for p in "${packages[@]}"; do

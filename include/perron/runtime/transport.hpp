@@ -1,7 +1,8 @@
 #pragma once
 // Transports: how encoded messages travel between agent processes that share no memory. A new
 // transport (ZeroMQ with CurveZMQ, UDP, a capture/replay harness) goes here, as one more class
-// implementing Transport; its implementation goes in src/runtime/.
+// implementing Transport; its implementation goes in src/runtime/ (perron::runtime, which links
+// ZeroMQ). The in-process loopback below needs nothing and lives in src/comm/transport.cc.
 //
 // Where it sits:   sender: make_message + stamp -> comm::encode (comm/codec.hpp)
 //                  -> Transport::send(neighbour endpoint, bytes)  ... other process ...

@@ -11,6 +11,7 @@
 #include "perron/closed_loop.hpp"
 #include "perron/control_law.hpp"
 #include "perron/graph.hpp"
+#include "perron/network/network.hpp"
 #include "perron/simulator.hpp"
 
 namespace perron {
@@ -32,6 +33,10 @@ struct EventSpec {
   int line = 0;                      // of the [[event]] table; scenario_options reports with it
 };
 
+// [plant] model: the paper's abstract plant (default) or the AC network plant ([network],
+// [[bus]], [[line]], [[load]], [[inverter]]; issue 7).
+enum class PlantModel { kAbstract, kNetwork };
+
 struct Scenario {
   std::string file;  // for messages
   std::string name = "scenario";
@@ -49,6 +54,9 @@ struct Scenario {
   SolverOptions solver;
   std::vector<EventSpec> events;    // sorted by time (stable)
   std::vector<std::string> record;  // agents whose traces are written; empty: all
+  PlantModel plant = PlantModel::kAbstract;
+  std::optional<network::NetworkSpec> network;  // set when plant == kNetwork
+  bool secondary = true;                        // [control] secondary: false = primary droop only
 };
 
 Scenario parse_scenario(std::string_view toml_text, const std::string& file_name);

@@ -73,6 +73,11 @@ struct Inverter {
   double droop_q = 0.0;             // p.u. voltage per p.u. reactive power, >= 0
   double p_set = 0.0, q_set = 0.0;  // set points, p.u.
   double v_set = 1.0;               // no-load EMF magnitude, p.u.
+  // Dynamics of the network plant (the power flow ignores them):
+  double filter_cutoff = 0.0;  // omega_c of the low-pass on the measured P and Q, rad/s (> 0)
+  double capacity_kwh = 0.0;   // battery capacity C, kWh: dSoC/dt = -P / (3600 C) (P in kW)
+  double rating_va = 0.0;      // apparent-power rating, VA (0: unrated)
+  double efficiency = 1.0;     // one-way charge/discharge efficiency, in (0, 1]
   SourceLocation where;
 };
 
@@ -92,6 +97,9 @@ struct NetworkSpec {
   double slack_va_deg = 0.0;  // slack voltage angle, degrees
   double base_mva = 1.0;      // power base, MVA
   double frequency_hz = 60.0;
+  // Line and coupling reactances X = omega L: follow the frequency (true) or stay at their
+  // nominal-frequency values (false, the usual quasi-stationary assumption).
+  bool frequency_dependent_reactance = false;
   std::string source;  // file the network was read from (for messages), may be empty
 };
 

@@ -16,28 +16,17 @@
 #include "perron/connectivity.hpp"
 #include "perron/error.hpp"
 #include "perron/graph_io.hpp"
+#include "perron/json_reports.hpp"
 #include "perron/perron_root.hpp"
 
 namespace perron::cli {
 
 namespace {
 
-using nlohmann::json;
-
 struct WeightsArgs {
   std::string graph, target, method = "min-norm", format = "json";
   std::optional<double> eigenvalue;  // '' and non-finite values are refused by main's check
 };
-
-// A lone agent has no link: rho(Z) = 0 and W v = lambda v has no solution for lambda > 0.
-void refuse_single_agent(const Graph& graph, const std::string& file) {
-  if (graph.num_nodes() < 2) {
-    throw InputError(fmt::format("graph has a single agent '{}' and no links; weights and the "
-                                 "Perron root need at least 2 agents",
-                                 printable(graph.id(0))),
-                     file);
-  }
-}
 
 // The 1-based line of agent `id` in a node,value file (0 when not found): only on the error
 // path, to point at the target that cannot be designed.
@@ -86,31 +75,7 @@ int run_weights(const WeightsArgs& args) {
     write_stdout(out);
     return 0;
   }
-  json w = json::array();
-  for (std::size_t k = 0; k < links.size(); ++k) {
-    w.push_back({{"source", graph.id(links[k].source)},
-                 {"target", graph.id(links[k].target)},
-                 {"weight", design.weights[k]}});
-  }
-  const auto& c = design.certificate;
-  // Only converged values are printed; null otherwise, with the reason in independent_check.
-  const json independent_root = c.independent_converged ? json(c.perron_root) : json(nullptr);
-  const char* check = !c.independent_computed
-                          ? "skipped (more agents than the independent check's limit)"
-                          : (c.independent_converged ? "converged" : "did not converge");
-  json j = {{"nodes", graph.ids()},
-            {"spectral_radius", rho.converged ? json(rho.root) : json(nullptr)},
-            {"eigenvalue", lambda},
-            {"method", args.method},
-            {"weights", w},
-            {"certificate",
-             {{"max_residual", c.max_residual},
-              {"min_weight", c.min_weight},
-              {"perron_root", independent_root},
-              {"independent_check", check},
-              {"perron_bounds", {c.perron_lower, c.perron_upper}},
-              {"left_vector", c.left_vector}}}};
-  write_stdout(j.dump(2) + "\n");
+  write_stdout(weights_json(graph, rho, lambda, args.method, design));
   return 0;
 }
 
@@ -125,14 +90,7 @@ int run_centrality(const std::string& graph_file) {
         r.lower_bound, r.upper_bound);
     return kExitRuntime;
   }
-  json j = {{"nodes", graph.ids()},
-            {"spectral_radius", r.root},
-            {"bounds", {r.lower_bound, r.upper_bound}},
-            {"vector", r.vector},
-            {"primitive", r.primitive},
-            {"period", graph_period(graph)},
-            {"iterations", r.iterations}};
-  write_stdout(j.dump(2) + "\n");
+  write_stdout(centrality_json(graph, r));
   return 0;
 }
 

@@ -14,6 +14,7 @@
 #include <omp.h>
 #endif
 
+#include "omp_region.hpp"
 #include "perron/connectivity.hpp"
 #include "perron/error.hpp"
 #include "perron/perron_root.hpp"
@@ -231,12 +232,11 @@ void AbstractFleetPlant::derivative(std::span<const double> soc,
 }
 
 // OpenMP over agents, schedule(static): each row is summed by one thread in CSR order, so the
-// result does not depend on the number of threads. Small models stay serial.
+// result does not depend on the number of threads. Small models stay serial, without a team
+// (detail::omp_region).
 #ifdef _OPENMP
-#define PERRON_OMP_PARALLEL _Pragma("omp parallel num_threads(threads) if (parallel)")
 #define PERRON_OMP_FOR _Pragma("omp for schedule(static)")
 #else
-#define PERRON_OMP_PARALLEL
 #define PERRON_OMP_FOR
 #endif
 
@@ -279,7 +279,7 @@ void rhs_structured(const ClosedLoopModel& model, std::span<const double> refere
   const auto nn = static_cast<std::ptrdiff_t>(n);
   [[maybe_unused]] const int threads = rhs_threads(model);
   [[maybe_unused]] const bool parallel = n >= kParallelMinAgents && threads > 1;
-  PERRON_OMP_PARALLEL {
+  detail::omp_region(parallel, threads, [&] {
     PERRON_OMP_FOR
     for (std::ptrdiff_t jj = 0; jj < nn; ++jj) {
       const auto j = static_cast<std::size_t>(jj);
@@ -313,7 +313,7 @@ void rhs_structured(const ClosedLoopModel& model, std::span<const double> refere
       de[i] = d.e;
       dp[i] = d.p;
     }
-  }
+  });
 }
 
 }  // namespace
@@ -336,7 +336,7 @@ void closed_loop_rhs_weighted(const ClosedLoopModel& model, std::span<const doub
   const auto nn = static_cast<std::ptrdiff_t>(n);
   [[maybe_unused]] const int threads = rhs_threads(model);
   [[maybe_unused]] const bool parallel = n >= kParallelMinAgents && threads > 1;
-  PERRON_OMP_PARALLEL {
+  detail::omp_region(parallel, threads, [&] {
     // What every agent transmits (make_message), stored by field.
     PERRON_OMP_FOR
     for (std::ptrdiff_t jj = 0; jj < nn; ++jj) {
@@ -361,7 +361,7 @@ void closed_loop_rhs_weighted(const ClosedLoopModel& model, std::span<const doub
       a.reference = references[i];
       rate.set_derivative(i, agent_derivative(a, model.gains, state.agent(i), avg));
     }
-  }
+  });
 }
 
 void closed_loop_rhs(const ClosedLoopModel& model, std::span<const double> references,

@@ -17,6 +17,7 @@
 #include <new>
 #include <string>
 
+#include "omp_region.hpp"
 #include "perron/error.hpp"
 
 namespace perron {
@@ -102,23 +103,25 @@ int linear_combination(int nvec, sunrealtype* c, N_Vector* X, N_Vector z) {
   const double* xs[kMaxVec];
   for (int i = 0; i < nvec; ++i) xs[i] = N_VGetArrayPointer(X[i]);
   [[maybe_unused]] const bool parallel = n >= 100000;
+  detail::omp_region(parallel, 0, [&] {  // no team (and no futex per call) below 10^5
 #ifdef _OPENMP
-#pragma omp parallel for schedule(static) if (parallel)
+#pragma omp for schedule(static)
 #endif
-  for (std::ptrdiff_t b = 0; b < blocks; ++b) {
-    const std::ptrdiff_t lo = b * kBlock;
-    const std::ptrdiff_t len = std::min(kBlock, n - lo);
-    double acc[kBlock];
-    const double* x0 = xs[0] + lo;
-    const double c0 = c[0];
-    for (std::ptrdiff_t j = 0; j < len; ++j) acc[j] = c0 * x0[j];
-    for (int i = 1; i < nvec; ++i) {
-      const double* xi = xs[i] + lo;
-      const double ci = c[i];
-      for (std::ptrdiff_t j = 0; j < len; ++j) acc[j] += ci * xi[j];
+    for (std::ptrdiff_t b = 0; b < blocks; ++b) {
+      const std::ptrdiff_t lo = b * kBlock;
+      const std::ptrdiff_t len = std::min(kBlock, n - lo);
+      double acc[kBlock];
+      const double* x0 = xs[0] + lo;
+      const double c0 = c[0];
+      for (std::ptrdiff_t j = 0; j < len; ++j) acc[j] = c0 * x0[j];
+      for (int i = 1; i < nvec; ++i) {
+        const double* xi = xs[i] + lo;
+        const double ci = c[i];
+        for (std::ptrdiff_t j = 0; j < len; ++j) acc[j] += ci * xi[j];
+      }
+      std::copy(acc, acc + len, zd + lo);
     }
-    std::copy(acc, acc + len, zd + lo);
-  }
+  });
   return 0;
 }
 

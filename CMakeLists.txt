@@ -198,7 +198,8 @@ foreach(c control core sim perron runtime)
 endforeach()
 install(DIRECTORY include/perron DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
 install(DIRECTORY python/ DESTINATION ${PERRON_PYTHON_INSTALL_DIR}
-  FILES_MATCHING PATTERN "*.py")
+  FILES_MATCHING PATTERN "*.py" PATTERN "perron" EXCLUDE PATTERN "tests" EXCLUDE
+  PATTERN "src" EXCLUDE)  # the Python package installs itself (python/CMakeLists.txt)
 include(CMakePackageConfigHelpers)
 configure_package_config_file(cmake/perronConfig.cmake.in
   ${CMAKE_CURRENT_BINARY_DIR}/perronConfig.cmake

@@ -416,6 +416,8 @@ SimulationResult simulate(const ClosedLoopModel& model, std::span<const double> 
   // intervals of a grid time happens at that grid time (a user's "time = 0.3" with h = 0.1 is
   // such a case in binary), so that no integration segment is shorter than rounding.
   const std::vector<double> grid = output_grid(options.duration, options.output_interval);
+  result.times.reserve(grid.size() + options.events.size());
+  result.rows.reserve(grid.size() + options.events.size());
   const double merge = kEventMergeTolerance * options.output_interval;
   std::vector<Event> events = options.events;
   for (Event& e : events) {
@@ -518,7 +520,9 @@ SimulationResult simulate(const ClosedLoopModel& model, std::span<const double> 
       for (auto* o : {&result.voltage, &result.reactive, &result.soc, &result.active})
         o->settling_time.reset();
     }
-    return result;
+    // Only ever called as `return finish(...)`: the result leaves by move, not as a copy of
+    // every sample's row.
+    return std::move(result);
   };
 
   // SUNDIALS objects. The N_Vector wraps x's storage, so events edit x in place.

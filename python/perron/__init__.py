@@ -15,8 +15,8 @@ bad input raises :class:`InputError` (a ValueError) with the CLI's message.
 Copies: design_weights' W.data is the library's weight array and W.indices the graph's
 in-neighbour array (no copy; scipy converts the n + 1 row offsets to its index dtype);
 centrality's vector and a simulation's time are the library's arrays (no copy). A
-simulation's traces are copied once from the simulator's per-sample rows into one
-(samples, 5, agents) block; traces["V"] etc. are views into it.
+simulation's traces are copied once, on first access, from the simulator's per-sample rows
+into one (samples, 5, agents) block; traces["V"] etc. are views into it.
 """
 
 import json
@@ -82,12 +82,21 @@ class Simulation:
         self._run = run
         self.summary = json.loads(run.summary_json())
         self.time = run.time
-        block = run.traces()
-        self.traces = {g: block[:, k, :] for k, g in enumerate(TRACE_GROUPS)}
+        self._traces = None
         self.agents = run.agents
         self.completed = run.completed
         self.failure = run.failure
         self.warnings = run.warnings
+
+    @property
+    def traces(self):
+        """{"V", "Q", "Vn", "E", "P"} -> (samples, agents) arrays: views into one block
+        copied from the simulator's rows on first access (a sweep that reads only summaries
+        never pays for it)."""
+        if self._traces is None:
+            block = self._run.traces()
+            self._traces = {g: block[:, k, :] for k, g in enumerate(TRACE_GROUPS)}
+        return self._traces
 
     def timeseries_csv(self):
         """timeseries.csv, byte for byte as `perron simulate` writes it."""
@@ -193,12 +202,12 @@ def _threads(threads):
     return int(threads)
 
 
-def _run_options(record, allow_unstable):
+def _run_options(record, allow_unstable, traces=True):
     if record is None:
         record = []
     elif isinstance(record, str):
         record = [record]
-    return _perron.RunOptions([str(r) for r in record], bool(allow_unstable))
+    return _perron.RunOptions([str(r) for r in record], bool(allow_unstable), not traces)
 
 
 def _warn(sim):
@@ -206,18 +215,19 @@ def _warn(sim):
         warnings.warn(w, RuntimeWarning, stacklevel=3)
 
 
-def simulate(scenario=None, *, record=None, allow_unstable=False):
+def simulate(scenario=None, *, record=None, allow_unstable=False, traces=True):
     """`perron simulate` without files: scenario = a path, TOML text or a dict with the same
     keys as the file (default: the paper's case). ``record``: agent ids whose traces are kept
     (default the scenario's [output] record, else all). Unstable gains are refused unless
-    ``allow_unstable``. The GIL is released during the run. A run that stops early (solver
+    ``allow_unstable``. ``traces=False`` keeps no trace (``agents`` is then empty and every
+    trace has no column; the summary is the same). The GIL is released during the run. A run that stops early (solver
     failure, divergence) is returned with ``completed`` False, as summary.json says."""
     if scenario is None:
         scenario = _perron.ScenarioSource(False, _perron.paper_case_toml(),
                                           "paper_case.toml (built in)")
     else:
         scenario = _source(scenario)
-    (out,) = _perron.simulate_many([scenario], _run_options(record, allow_unstable), 1)
+    (out,) = _perron.simulate_many([scenario], _run_options(record, allow_unstable, traces), 1)
     if isinstance(out, BaseException):
         _raise(out)
     sim = Simulation(out)
@@ -225,13 +235,15 @@ def simulate(scenario=None, *, record=None, allow_unstable=False):
     return sim
 
 
-def simulate_many(scenarios, threads=None, *, record=None, allow_unstable=False):
+def simulate_many(scenarios, threads=None, *, record=None, allow_unstable=False, traces=True):
     """Runs every scenario (paths, TOML texts or dicts) on ``threads`` worker threads (default:
     one per CPU) with the GIL released, and returns the Simulations in the given order. The
     results do not depend on ``threads``. If a scenario fails, the error of the first failing
-    one (by position, with its ``index``) is raised after all have run."""
+    one (by position, with its ``index``) is raised after all have run. ``record``,
+    ``allow_unstable`` and ``traces`` apply to every scenario, as in :func:`simulate`."""
     sources = [_source(s) for s in scenarios]
-    outs = _perron.simulate_many(sources, _run_options(record, allow_unstable), _threads(threads))
+    outs = _perron.simulate_many(sources, _run_options(record, allow_unstable, traces),
+                                 _threads(threads))
     for k, out in enumerate(outs):
         if isinstance(out, BaseException):
             _raise(out, k)

@@ -47,7 +47,7 @@ std::unique_ptr<toml::node> to_value(py::handle value, const std::string& where)
       array->push_back(*to_value(item, where + "[" + std::to_string(k++) + "]"));
     return array;
   }
-  throw InputError(where + " is a " + type_name(value) +
+  throw InputError(where + " has a value of type " + type_name(value) +
                    ", which a scenario cannot hold (str, int, float, bool, list, dict)");
 }
 

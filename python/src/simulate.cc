@@ -31,6 +31,9 @@ namespace fs = std::filesystem;
 struct RunOptions {
   std::vector<std::string> record;  // overrides [output] record (the CLI's --record)
   bool allow_unstable = false;
+  // Keep no trace (SimulationOptions::record_none): the summary is the same (objectives are
+  // tracked online), the run skips the per-sample rows, for sweeps that need only summaries.
+  bool record_none = false;
 };
 
 struct Run {
@@ -67,7 +70,8 @@ std::shared_ptr<Run> run_one(const ScenarioSource& source, const RunOptions& o, 
       throw InputError(*why + "; pass allow_unstable=True to simulate anyway", scenario.file);
     run->warnings.push_back(*why + " — simulating anyway (allow_unstable=True)");
   }
-  const SimulationOptions options = scenario_options(scenario, model);
+  SimulationOptions options = scenario_options(scenario, model);
+  options.record_none = o.record_none;
   run->result = simulate(model, initial_state(scenario, model), options);
   const SimulationResult& r = run->result;
   if (r.soc_out_of_range) {
@@ -155,10 +159,10 @@ py::tuple plot(const std::string& out_dir, const std::string& python, const std:
 
 void register_simulate(py::module_& m) {
   py::class_<RunOptions>(m, "RunOptions")
-      .def(py::init([](std::vector<std::string> record, bool allow_unstable) {
-             return RunOptions{std::move(record), allow_unstable};
+      .def(py::init([](std::vector<std::string> record, bool allow_unstable, bool record_none) {
+             return RunOptions{std::move(record), allow_unstable, record_none};
            }),
-           py::arg("record"), py::arg("allow_unstable"));
+           py::arg("record"), py::arg("allow_unstable"), py::arg("record_none"));
   py::class_<Run, std::shared_ptr<Run>>(m, "Run")
       .def("summary_json",
            [](const Run& r) { return summary_json(r.scenario, r.model, r.result, r.stability); })

@@ -59,6 +59,13 @@ def test_record_selects_the_trace_columns(cli):
         perron.simulate(PAPER, record=["B1", "B1"])
 
 
+def test_a_run_without_traces_has_the_same_summary():
+    full, bare = perron.simulate(), perron.simulate(traces=False)
+    assert bare.summary == full.summary
+    assert bare.agents == [] and bare.traces["E"].shape == (len(full.time), 0)
+    assert np.array_equal(bare.time, full.time)
+
+
 def test_path_text_and_dict_give_the_same_run():
     with open(PAPER, encoding="utf-8") as f:
         text = f.read()

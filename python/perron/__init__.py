@@ -31,8 +31,7 @@ from . import _perron
 from ._graphs import as_graph, as_target
 
 __all__ = ["InputError", "RunFailure", "design_weights", "centrality", "analyze", "simulate",
-           "simulate_many", "plot", "paper_case", "Design", "Centrality", "Simulation",
-           "as_graph"]
+           "simulate_many", "plot", "paper_case", "Design", "Centrality", "Simulation"]
 
 TRACE_GROUPS = ("V", "Q", "Vn", "E", "P")
 
@@ -123,7 +122,7 @@ def design_weights(graph, target, eigenvalue=None, method="min-norm", *, n=None,
     ``target``: 1-D, node order. The GIL is released while the library computes."""
     import scipy.sparse
 
-    g = as_graph(graph, n, ids)
+    g = as_graph(graph, n, ids)  # a new Graph: W's index arrays are views into it
     v = as_target(target, g.num_nodes)
     if eigenvalue is not None:
         if isinstance(eigenvalue, (bool, np.bool_)) or not isinstance(

@@ -87,10 +87,8 @@ def _from_networkx(g, ids):
 
 
 def as_graph(graph, n=None, ids=None):
-    """The library's Graph for an edge array (with ``n``), a scipy.sparse matrix, a networkx
-    DiGraph, or a Graph already made (returned as is)."""
-    if isinstance(graph, _perron.Graph):
-        return graph
+    """A new library Graph for an edge array (with ``n``), a scipy.sparse matrix or a networkx
+    DiGraph."""
     if hasattr(graph, "tocoo") and hasattr(graph, "shape"):  # scipy.sparse, without importing it
         return _from_sparse(graph, ids)
     if hasattr(graph, "is_directed") and hasattr(graph, "edges"):  # networkx, soft dependency

@@ -28,12 +28,14 @@ py::array_t<T> adopt(std::vector<T>&& values) {
                         base);
 }
 
-// A read-only 1-D numpy view of `values`, kept alive by `owner` (the Python object that owns
-// the memory): no copy.
+// A 1-D numpy view of `values`, kept alive by `owner` (the Python object that owns the
+// memory): no copy. Read-only unless `writable` (for arrays scipy may edit in place, such as
+// a CSR matrix's indices, over memory no one else reads).
 template <class T>
-py::array_t<T> view(std::span<const T> values, py::handle owner) {
+py::array_t<T> view(std::span<const T> values, py::handle owner, bool writable = false) {
   py::array_t<T> a({static_cast<py::ssize_t>(values.size())}, {sizeof(T)}, values.data(), owner);
-  py::detail::array_proxy(a.ptr())->flags &= ~py::detail::npy_api::NPY_ARRAY_WRITEABLE_;
+  if (!writable)
+    py::detail::array_proxy(a.ptr())->flags &= ~py::detail::npy_api::NPY_ARRAY_WRITEABLE_;
   return a;
 }
 

@@ -77,10 +77,12 @@ py::tuple design(py::object graph_object, const Values& target_array,
   }
   const std::string certificate = certificate_json(d.certificate);
   // W in CSR: row i holds the weights of the links j -> i, columns the senders j ascending,
-  // i.e. exactly the graph's in-neighbour CSR with the design's weights as values.
+  // i.e. exactly the graph's in-neighbour CSR with the design's weights as values. The graph
+  // is the one the Python layer made for this call, so scipy may edit its arrays in place
+  // (eliminate_zeros, for instance) without anyone else seeing it.
   return py::make_tuple(adopt(std::move(d.weights)),
-                        view<NodeIndex>(graph.in_neighbours(), graph_object),
-                        view<LinkIndex>(graph.row_offsets(), graph_object), lambda,
+                        view<NodeIndex>(graph.in_neighbours(), graph_object, true),
+                        view<LinkIndex>(graph.row_offsets(), graph_object, true), lambda,
                         rho.converged ? py::object(py::float_(rho.root)) : py::none(), certificate);
 }
 

@@ -84,10 +84,18 @@ def test_weights_share_the_library_arrays():
     assert not d.weights.data.flags.owndata and d.weights.data.base is not None
     assert not d.weights.indices.flags.owndata
     assert d.weights.data.dtype == np.float64 and d.weights.indices.dtype == np.int32
-    d.weights.data[:] = d.weights.data  # the weights are the user's to modify
     w = d.weights
+    dense = w.toarray()
     del d
-    assert np.isfinite(w.toarray()).all()  # alive after the Design is gone
+    assert np.array_equal(w.toarray(), dense)  # alive after the Design is gone
+    # The matrix is the user's: scipy's in-place operations work on the adopted arrays.
+    rows = np.repeat(np.arange(50), np.diff(w.indptr))
+    expected = dense.copy()
+    expected[rows[:3], w.indices[:3]] = 0.0
+    w.data[:3] = 0.0
+    w.eliminate_zeros()
+    w.sort_indices()
+    assert w.nnz == 147 and np.array_equal(w.toarray(), expected)
 
 
 def test_centrality_equals_the_cli(cli):

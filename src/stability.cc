@@ -424,6 +424,7 @@ SecondOrderAnalysis analyze_second_order(const SecondOrderLoop& loop) {
     out.gain_bound = bound;
     out.condition_holds = out.gain_ratio > bound;
     out.min_power_gain = std::sqrt(bound * ke_over_t);
+    out.laplacian_eigenvalues = lap.non_structural;
     // The roots come in closed form from the mu, not from a 2n x 2n eigensolver, so their
     // error is not ~ eps ||A||: with kP = 1e8, kE = 1 the slowest root -kE/(T kP) = -1e-8 is
     // exact to rounding while ||A|| ~ 1e8. The verdict is the theorem's (Yu, Chen, Cao): every

@@ -78,6 +78,9 @@ struct SecondOrderAnalysis {
   double gain_ratio = 0.0;               // kP^2 T / kE
   std::optional<bool> condition_holds;   // gain_ratio > gain_bound
   std::optional<double> min_power_gain;  // sqrt(gain_bound kE / T): the smallest stable kP
+  // Dense path: the n - 1 non-structural eigenvalues mu of -L (each gives one root pair);
+  // empty on the sparse path. The sampled-data and delay certificates are per mode in them.
+  std::vector<std::complex<double>> laplacian_eigenvalues;
 };
 
 // Dense: closed-form roots from the eigenvalues of -L; stable = condition_holds (the theorem

@@ -16,7 +16,9 @@
 
 #include <Eigen/Dense>
 #include <algorithm>
+#include <array>
 #include <cmath>
+#include <cstdio>
 #include <iostream>
 #include <numbers>
 #include <random>
@@ -41,6 +43,13 @@ const char* name(Loop l) {
 enum class Verdict { converged, diverged, undecided };
 const char* name(Verdict v) {
   return v == Verdict::converged ? "converged" : v == Verdict::diverged ? "diverged" : "undecided";
+}
+
+// How the certificate's reason prints tau* (6 significant digits).
+std::string fmt_tau(double tau) {
+  char buf[64];
+  std::snprintf(buf, sizeof buf, "%.6g", tau);
+  return buf;
 }
 
 const LoopCertificate& certificate(const ModelCertificates& c, Loop l) {
@@ -208,13 +217,24 @@ void delayed_rhs(const ClosedLoopModel& m, Delayed mode, std::span<const double>
   }
 }
 
-// Fixed step dt = tau / kSub; constant history x(t) = x(0) for t <= 0. The delayed values at
+// Fixed step dt = tau / sub; constant history x(t) = x(0) for t <= 0. The delayed values at
 // t_k and t_k + dt fall on the grid; at t_k + dt/2 they are the cubic Hermite midpoint of the
-// stored grid values and derivatives (4th order, like the RK4 step).
+// stored grid values and derivatives (4th order, like the RK4 step). sub >= 24 and dt times the
+// largest rate of the law (~ 2 max(kV (1 + b), kQ, kP + kE)) at most 0.2, so that the undelayed
+// own terms of a received-only delay are resolved too.
+int substeps(const ClosedLoopModel& m, double tau) {
+  double bmax = 0.0;
+  for (const auto& a : m.agents) bmax = std::max(bmax, a.pinning_gain);
+  const auto& g = m.gains;
+  const double rate =
+      2.0 * std::max({g.k_voltage * (1.0 + bmax), g.k_reactive, g.k_power + g.k_energy});
+  return std::max(24, static_cast<int>(std::ceil(tau * rate / 0.2)));
+}
+
 struct DelayStep {
-  static constexpr int kSub = 24;
   const ClosedLoopModel& m;
   Delayed mode;
+  int kSub;
   double dt;
   std::size_t dim;
   long k = 0;
@@ -223,10 +243,11 @@ struct DelayStep {
   DelayStep(const ClosedLoopModel& model, Delayed md, double tau, std::span<const double> init)
       : m(model),
         mode(md),
+        kSub(substeps(model, tau)),
         dt(tau / kSub),
         dim(model.state_size()),
-        xs(kSub + 1),
-        fs(kSub + 1),
+        xs(static_cast<std::size_t>(kSub) + 1),
+        fs(static_cast<std::size_t>(kSub) + 1),
         x0(init.begin(), init.end()),
         k1(dim),
         k2(dim),
@@ -356,6 +377,225 @@ TEST(Delay, MarginSeparatesConvergenceFromDivergence) {
     }
   }
   tally.check("delay 0.9x / 1.1x margin");
+}
+
+// ---- Received states delayed only ---------------------------------------------------------------
+
+// First-order loops: stable for every delay of the received states (the certificate's theorem).
+// Delays far beyond the own-state margin, where an own delay diverges, still converge.
+TEST(Delay, FirstOrderLoopsAreDelayIndependent) {
+  std::mt19937_64 rng(7070);
+  int converged = 0;
+  for (const Fleet& f : fleets(4, 20261217)) {
+    for (Loop loop : {Loop::voltage, Loop::reactive}) {
+      const LoopCertificate& c = certificate(f.certs, loop);
+      ASSERT_EQ(c.delay_independent, std::optional<bool>(true)) << name(loop);
+      const auto x0 = initial_state(f.model, loop, f.vstar, rng);
+      for (double factor : {3.0, 20.0}) {
+        const double tau = factor * *c.delay_margin_s;
+        DelayStep own(f.model, Delayed::own_and_received, tau, x0);
+        EXPECT_EQ(run(f.model, loop, x0, f.vstar, 300000, own), Verdict::diverged)
+            << name(loop) << " own delay " << factor << "x";
+        DelayStep received(f.model, Delayed::received_only, tau, x0);
+        const Verdict v = run(f.model, loop, x0, f.vstar, 300000, received);
+        EXPECT_EQ(v, Verdict::converged) << name(loop) << " received delay " << factor << "x";
+        converged += v == Verdict::converged;
+      }
+    }
+  }
+  EXPECT_EQ(converged, 16);
+}
+
+// The second-order loop is not: beyond tau* its consensus mode grows (all P_i together), whatever
+// the graph; the refutation's tau* is the certificate's.
+TEST(Delay, SecondOrderLoopIsNotDelayIndependent) {
+  std::mt19937_64 rng(6060);
+  int checked = 0;
+  for (Fleet& f : fleets(4, 20261218)) {
+    // Gains with a fast consensus-mode crossing (tau* = 1.79 s, growth rate 0.07/s at 1.2 tau*),
+    // the undelayed loop stable (kP^2 T / kE = 1 above the gain bound).
+    f.model.gains.k_power = 2.0;
+    f.model.gains.k_energy = 4.0;
+    f.model.gains.time_scale = 1.0;
+    const ModelStability st = analyze_model(f.model);
+    if (!st.soc.condition_holds.value_or(false)) continue;
+    const LoopCertificate c = certify_model(f.model, st).soc;
+    ASSERT_EQ(c.delay_independent, std::optional<bool>(false));
+    const double tau_star = second_order_received_delay_crossing({2.0, 4.0, 1.0});
+    EXPECT_NE(c.delay_independent_reason.find(fmt_tau(tau_star)), std::string::npos)
+        << c.delay_independent_reason;
+    const auto x0 = initial_state(f.model, Loop::soc, f.vstar, rng);
+    // max |P_i|: 0 at every equilibrium (the structural one shifts Ed only).
+    const auto pmax = [&](const std::vector<double>& y) {
+      ConstStateView s(y, static_cast<std::size_t>(f.model.num_agents()));
+      double m = 0.0;
+      for (double p : s.p()) m = std::max(m, std::abs(p));
+      return m;
+    };
+    const double p0 = pmax(x0);
+    for (double factor : {1.05, 1.2, 2.0}) {
+      DelayStep received(f.model, Delayed::received_only, factor * tau_star, x0);
+      std::vector<double> x = x0;
+      bool grew = false;
+      for (long k = 0; k < 200000 && !grew; ++k) {
+        received(x);
+        grew = !(pmax(x) < 1e6 * p0);
+      }
+      EXPECT_TRUE(grew) << "n=" << f.model.num_agents() << " tau=" << factor << " tau*";
+    }
+    ++checked;
+  }
+  EXPECT_GE(checked, 3);
+}
+
+// The consensus mode alone, p' = -kP (p - p(t - tau)) - kE (e - e(t - tau)), e' = p / T, on either
+// side of tau*: a 1-agent "fleet" would be refused, so the scalar DDE is integrated here by the
+// same scheme (RK4, Hermite midpoints).
+TEST(Delay, ConsensusModeCrossesAtTauStar) {
+  std::mt19937_64 rng(5050);
+  std::uniform_real_distribution<double> u(0.2, 5.0);
+  int checked = 0;
+  for (int trial = 0; trial < 12; ++trial) {
+    const SecondOrderGains g{u(rng), u(rng), u(rng)};
+    const double tau_star = second_order_received_delay_crossing(g);
+    for (double factor : {0.9, 1.1}) {
+      const double tau = factor * tau_star;
+      constexpr int kSub = 40;
+      const double dt = tau / kSub;
+      // state (e, p); history constant (e0, p0) = (0, 1).
+      std::vector<std::array<double, 2>> xs, fs;
+      auto f = [&](std::array<double, 2> now, std::array<double, 2> past) {
+        return std::array<double, 2>{now[1] / g.time_scale, -g.k_power * (now[1] - past[1]) -
+                                                                g.k_energy * (now[0] - past[0])};
+      };
+      const std::array<double, 2> x0{0.0, 1.0};
+      auto xg = [&](long j) { return j < 0 ? x0 : xs[static_cast<std::size_t>(j)]; };
+      auto fg = [&](long j) {
+        return j < 0 ? std::array<double, 2>{0, 0} : fs[static_cast<std::size_t>(j)];
+      };
+      std::array<double, 2> x = x0;
+      double amp_first = 0.0, amp_last = 0.0;
+      const long steps = 400L * kSub;
+      for (long k = 0; k < steps; ++k) {
+        const long jd = k - kSub;
+        const auto xa = xg(jd), xb = xg(jd + 1), fa = fg(jd), fb = fg(jd + 1);
+        std::array<double, 2> mid;
+        for (int i = 0; i < 2; ++i) mid[i] = 0.5 * (xa[i] + xb[i]) + dt * (fa[i] - fb[i]) / 8.0;
+        const auto k1 = f(x, xa);
+        xs.push_back(x);
+        fs.push_back(k1);
+        auto add = [](std::array<double, 2> a, std::array<double, 2> b, double c) {
+          return std::array<double, 2>{a[0] + c * b[0], a[1] + c * b[1]};
+        };
+        const auto k2 = f(add(x, k1, dt / 2), mid);
+        const auto k3 = f(add(x, k2, dt / 2), mid);
+        const auto k4 = f(add(x, k3, dt), xg(jd + 1));
+        for (int i = 0; i < 2; ++i) x[i] += dt / 6 * (k1[i] + 2 * k2[i] + 2 * k3[i] + k4[i]);
+        const double amp = std::abs(x[1]);
+        if (k >= steps / 4 && k < steps / 2) amp_first = std::max(amp_first, amp);
+        if (k >= 3 * steps / 4) amp_last = std::max(amp_last, amp);
+      }
+      // Over the second and the fourth quarter of the run the oscillation of p shrinks below
+      // tau* and grows above it.
+      if (factor < 1) {
+        EXPECT_LT(amp_last, 0.5 * amp_first)
+            << "kP=" << g.k_power << " kE=" << g.k_energy << " T=" << g.time_scale;
+      } else {
+        EXPECT_GT(amp_last, 2.0 * amp_first)
+            << "kP=" << g.k_power << " kE=" << g.k_energy << " T=" << g.time_scale;
+      }
+      ++checked;
+    }
+  }
+  EXPECT_EQ(checked, 24);
+}
+
+// ---- Per mode
+// ------------------------------------------------------------------------------------
+
+// The one-period map of a second-order mode is the exact discretisation: the spectral radius of
+// exp(h [[0, 1/T, 0], [0, 0, 1], [0, 0, 0]]) with the held rate u = -lambda (kE e + kP p) fed
+// back equals the library's.
+TEST(SecondOrderMode, OnePeriodMapIsTheMatrixExponential) {
+  std::mt19937_64 rng(4040);
+  std::uniform_real_distribution<double> u(0.05, 3.0), im(-3.0, 3.0), h(0.01, 2.0);
+  for (int trial = 0; trial < 200; ++trial) {
+    const cd lambda(u(rng), im(rng));
+    const SecondOrderGains g{u(rng), u(rng), u(rng)};
+    const double period = h(rng);
+    Eigen::Matrix3cd a = Eigen::Matrix3cd::Zero();
+    a(0, 1) = 1.0 / g.time_scale;
+    a(1, 2) = 1.0;
+    const Eigen::Matrix3cd e = (period * a).exp();
+    Eigen::Matrix2cd m = e.topLeftCorner(2, 2);
+    m.col(0) += e.topRightCorner(2, 1) * (-g.k_energy * lambda);
+    m.col(1) += e.topRightCorner(2, 1) * (-g.k_power * lambda);
+    const double rho = m.eigenvalues().cwiseAbs().maxCoeff();
+    EXPECT_NEAR(second_order_spectral_radius(lambda, g, period), rho, 1e-12 * (1 + rho));
+  }
+}
+
+// A real mode: Jury's conditions for the real quadratic give the period bound in closed form,
+// min(2 / (kP lambda), 2 kP T / kE) (the flip z = -1, and the product of the roots reaching 1):
+// an independent check of the scan and bisection.
+TEST(SecondOrderMode, RealModeBoundIsJurys) {
+  std::mt19937_64 rng(3030);
+  std::uniform_real_distribution<double> lu(-3.0, 3.0);
+  for (int trial = 0; trial < 300; ++trial) {
+    const double lambda = std::exp(lu(rng));
+    const SecondOrderGains g{std::exp(lu(rng)), std::exp(lu(rng)), std::exp(lu(rng))};
+    const double jury =
+        std::min(2.0 / (g.k_power * lambda), 2.0 * g.k_power * g.time_scale / g.k_energy);
+    EXPECT_NEAR(second_order_sampling_bound(lambda, g), jury, 1e-9 * jury);
+  }
+}
+
+// The delay margin is positive exactly when the undelayed mode is stable (roots of
+// s^2 + kP lambda s + (kE/T) lambda computed here), and at the margin the quasi-polynomial
+// s^2 + lambda (kP s + kE/T) e^{-s tau} has a root on the imaginary axis: a scan of its modulus
+// over s = i omega (both signs of omega, refined three times) reaches 0 to rounding.
+TEST(SecondOrderMode, DelayMarginIsAnImaginaryAxisRoot) {
+  std::mt19937_64 rng(2020);
+  std::uniform_real_distribution<double> u(0.05, 3.0), im(-3.0, 3.0);
+  int stable = 0, unstable = 0;
+  for (int trial = 0; trial < 400; ++trial) {
+    const cd lambda(u(rng), im(rng));
+    const SecondOrderGains g{u(rng), u(rng), u(rng)};
+    const double ge = g.k_energy / g.time_scale;
+    // Continuous roots of s^2 + kP lambda s + ge lambda = 0.
+    const cd d = std::sqrt(g.k_power * g.k_power * lambda * lambda - 4.0 * ge * lambda);
+    const cd s1 = 0.5 * (-g.k_power * lambda + d), s2 = 0.5 * (-g.k_power * lambda - d);
+    const bool continuous_stable = s1.real() < 0 && s2.real() < 0;
+    const double tau = second_order_delay_margin(lambda, g);
+    EXPECT_EQ(tau > 0.0, continuous_stable) << lambda;
+    if (!continuous_stable) {
+      ++unstable;
+      continue;
+    }
+    ++stable;
+    // Some s = i omega, omega real, is a root at tau: min over omega of |char(i omega)| / scale.
+    double best = 1e300;
+    for (double sign : {-1.0, 1.0}) {
+      double lo = 0.0, hi = 10.0 * (1.0 + std::abs(lambda) * (1 + g.k_power) + ge);
+      for (int it = 0; it < 3; ++it) {  // coarse-to-fine scan of |char(i omega)|
+        double arg = lo, val = 1e300;
+        for (int j = 0; j <= 4000; ++j) {
+          const double w = lo + (hi - lo) * j / 4000.0;
+          const cd s(0.0, sign * w);
+          const double c = std::abs(s * s + lambda * (g.k_power * s + ge) * std::exp(-s * tau)) /
+                           (w * w + std::abs(lambda) * (g.k_power * w + ge));
+          if (c < val) val = c, arg = w;
+        }
+        const double width = (hi - lo) / 2000.0;
+        lo = std::max(0.0, arg - width);
+        hi = arg + width;
+        best = std::min(best, val);
+      }
+    }
+    EXPECT_LT(best, 1e-6) << "lambda=" << lambda << " tau=" << tau;
+  }
+  EXPECT_GT(stable, 50);
+  EXPECT_GT(unstable, 20);
 }
 
 }  // namespace

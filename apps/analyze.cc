@@ -9,6 +9,7 @@
 #include <vector>
 
 #include "cli.hpp"
+#include "perron/analysis/sampled_delay.hpp"
 #include "perron/connectivity.hpp"
 #include "perron/error.hpp"
 #include "perron/graph_io.hpp"
@@ -58,6 +59,17 @@ json second_order_json(const SecondOrderAnalysis& a, int rightmost_count) {
   j["condition_holds"] = a.condition_holds ? json(*a.condition_holds) : json();
   j["min_power_gain"] = a.min_power_gain ? json(*a.min_power_gain) : json();
   return j;
+}
+
+// Sampled-data and delay certificates of a loop (analysis/sampled_delay.hpp): null when the
+// spectrum was not complete ("certificate_status": "unverified").
+void add_certificate(json& j, const LoopCertificate& c) {
+  const auto opt = [](const std::optional<double>& v) { return v ? finite_or_null(*v) : json(); };
+  j["max_sampling_period_s"] = opt(c.max_sampling_period_s);
+  j["delay_margin_s"] = opt(c.delay_margin_s);
+  j["delay_independent"] = c.delay_independent ? json(*c.delay_independent) : json();
+  j["delay_independent_reason"] = c.delay_independent_reason;
+  j["certificate_status"] = to_string(c.status);
 }
 
 // The recommendation is a value: infeasible (kP above its cap, or none at all) is reported with
@@ -112,6 +124,10 @@ int run_analyze(const AnalyzeArgs& args) {
     j["voltage"] = first_order_json(st.voltage, kShown);
     j["reactive_power"] = first_order_json(st.reactive, kShown);
     j["soc"] = second_order_json(st.soc, kShown);
+    const ModelCertificates certs = certify_model(model, st);
+    add_certificate(j["voltage"], certs.voltage);
+    add_certificate(j["reactive_power"], certs.reactive);
+    add_certificate(j["soc"], certs.soc);
     const std::optional<bool> stable = st.verdict();
     j["stable"] = stable ? json(*stable) : json();
     if (st.soc.gain_bound) {
@@ -153,6 +169,10 @@ int run_analyze(const AnalyzeArgs& args) {
     j["second_order"]["k_power"] = options.k_power;
     j["second_order"]["k_energy"] = options.k_energy;
     j["second_order"]["time_scale"] = options.time_scale;
+    const GraphCertificates certs = certify_graph(a, options);
+    add_certificate(j["leaderless"], certs.leaderless);
+    add_certificate(j["pinned"], certs.pinned);
+    add_certificate(j["second_order"], certs.second_order);
   }
   write_stdout(j.dump(2) + "\n");
   return 0;

@@ -2,6 +2,8 @@
 #include <gtest/gtest.h>
 #include <unistd.h>
 
+#include <algorithm>
+#include <cmath>
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
@@ -153,6 +155,44 @@ TEST_F(Cli, AnalyzeGainCondition) {
       perron("analyze " + std::string(PERRON_SOURCE_DIR) + "/examples/paper_case.toml");
   ASSERT_EQ(scen.code, 0) << scen.err;
   EXPECT_TRUE(json::parse(scen.out)["stable"].get<bool>());
+}
+
+// Sampled-data and delay certificates per loop (analysis/sampled_delay.hpp). The leaderless
+// loop's period bound is recomputed from the eigenvalues the same output lists:
+// min over non-zero lambda of -(I - W/rho) of 2 Re(-lambda) / |lambda|^2.
+TEST_F(Cli, AnalyzeCertificateKeys) {
+  const std::string g = file("edges.csv", kEdges), t = file("target.csv", kTarget);
+  const json ok = json::parse(perron("analyze --graph " + g + " --target " + t).out);
+  for (const char* loop : {"leaderless", "pinned", "second_order"}) {
+    const json& l = ok[loop];
+    EXPECT_EQ(l["certificate_status"], "verified") << loop;
+    EXPECT_GT(l["max_sampling_period_s"].get<double>(), 0.0) << loop;
+    EXPECT_GT(l["delay_margin_s"].get<double>(), 0.0) << loop;
+    EXPECT_EQ(l["delay_independent"], std::string(loop) != "second_order") << loop;
+    EXPECT_FALSE(l["delay_independent_reason"].get<std::string>().empty()) << loop;
+  }
+  double h = 1e300;
+  for (const auto& z : ok["leaderless"]["rightmost_eigenvalues"]) {
+    const double re = -z[0].get<double>(), im = -z[1].get<double>();
+    if (std::hypot(re, im) < 1e-9) continue;  // the structural zero mode
+    h = std::min(h, 2.0 * re / (re * re + im * im));
+  }
+  EXPECT_NEAR(ok["leaderless"]["max_sampling_period_s"].get<double>(), h, 1e-12 * h);
+  // kE = 5: the undelayed second-order loop is unstable, so no period and no delay is safe.
+  const json bad =
+      json::parse(perron("analyze --graph " + g + " --target " + t + " --kP 1 --kE 5").out);
+  EXPECT_EQ(bad["second_order"]["max_sampling_period_s"].get<double>(), 0.0);
+  EXPECT_EQ(bad["second_order"]["delay_margin_s"].get<double>(), 0.0);
+  const json scen = json::parse(
+      perron("analyze " + std::string(PERRON_SOURCE_DIR) + "/examples/paper_case.toml").out);
+  for (const char* loop : {"voltage", "reactive_power", "soc"}) {
+    const json& l = scen[loop];
+    EXPECT_GT(l["max_sampling_period_s"].get<double>(), 0.0) << loop;
+    EXPECT_GT(l["delay_margin_s"].get<double>(), 0.0) << loop;
+    EXPECT_TRUE(l["delay_independent"].is_boolean()) << loop;
+    EXPECT_EQ(l["certificate_status"], "verified") << loop;
+    EXPECT_TRUE(l.contains("decay_rate")) << loop;  // the existing keys stay
+  }
 }
 
 TEST_F(Cli, BadInputsGiveOneLineAndExitTwo) {

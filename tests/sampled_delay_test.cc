@@ -598,5 +598,25 @@ TEST(SecondOrderMode, DelayMarginIsAnImaginaryAxisRoot) {
   EXPECT_GT(unstable, 20);
 }
 
+// Without a complete spectrum (above the dense limit) the bounds are unknown, never guessed: null
+// and "unverified"; delay independence is a theorem and stays decided.
+TEST(Certificates, UnverifiedAboveTheDenseLimit) {
+  const Fleet f = fleets(1, 20261219).front();
+  ModelStabilityOptions small;
+  small.dense_max_nodes = 2;
+  const ModelCertificates c = certify_model(f.model, analyze_model(f.model, small));
+  for (Loop loop : kLoops) {
+    const LoopCertificate& l = certificate(c, loop);
+    EXPECT_EQ(l.status, CertificateStatus::unverified) << name(loop);
+    EXPECT_FALSE(l.max_sampling_period_s.has_value()) << name(loop);
+    EXPECT_FALSE(l.delay_margin_s.has_value()) << name(loop);
+    EXPECT_FALSE(l.reason.empty()) << name(loop);
+    EXPECT_EQ(l.delay_independent, std::optional<bool>(loop != Loop::soc)) << name(loop);
+  }
+  // Dense, the same model is verified.
+  EXPECT_EQ(f.certs.voltage.status, CertificateStatus::verified);
+  EXPECT_EQ(f.certs.soc.status, CertificateStatus::verified);
+}
+
 }  // namespace
 }  // namespace perron

@@ -134,5 +134,31 @@ TEST(AgentController, StaleSenderIsSkippedAndARedesignedRowIsUsedNextStep) {
       InputError);
 }
 
+TEST(AgentController, IsolatedAgentKeepsItsValuesAndALeaderTracks) {
+  // Empty row: the self-loop design makes every consensus term vanish, so a follower's rates
+  // are zero and a leader's voltage rate is kV b (kappa Vr - V) (control_law.hpp with avg = own).
+  AgentParameters follower{1.1, 0.4, 0.7, 0.0, 1.0};
+  AgentParameters leader{1.05, 0.3, 0.9, 0.8, 1.02};
+  const ControlGains g{2, 3, 4, 5, 10, 1};
+  const Measurement y{0.97, 0.2, -0.1, 0.6};
+  AgentController f(2, follower, g, WeightRow{2, {}}, {}, {});
+  const ControllerStep sf = f.step(y, 0.0);
+  EXPECT_EQ(sf.rates.vn, 0.0);
+  EXPECT_EQ(sf.rates.q, 0.0);
+  EXPECT_EQ(sf.rates.p, 0.0);
+  AgentController l(3, leader, g, WeightRow{3, {}}, {}, AgentControllerOptions{0.01, {}, 41});
+  const ControllerStep sl = l.step(y, 0.0);
+  EXPECT_DOUBLE_EQ(sl.rates.vn,
+                   g.k_voltage * leader.pinning_gain * (leader.kappa * leader.reference - y.v));
+  EXPECT_EQ(sl.message.stamp.sequence, 42u);  // continues above sequence_start
+  // A load picked up mid-interval shifts the ramp, keeping its rate.
+  const SetPoints before = l.set_points_at(0.005);
+  l.shift_set_points({0.0, 0.1, -0.2});
+  const SetPoints after = l.set_points_at(0.005);
+  EXPECT_DOUBLE_EQ(after.q, before.q + 0.1);
+  EXPECT_DOUBLE_EQ(after.p, before.p - 0.2);
+  EXPECT_EQ(after.vn, before.vn);
+}
+
 }  // namespace
 }  // namespace perron::comm

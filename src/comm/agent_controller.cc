@@ -24,7 +24,8 @@ AgentController::AgentController(NodeIndex id, const AgentParameters& parameters
       options_(options),
       mailbox_(id, options.mailbox),
       held_(initial),
-      next_(initial) {
+      next_(initial),
+      sequence_(options.sequence_start) {
   options_.validate();
   set_row(std::move(row));
   counters_.rows_installed = 0;  // the initial row is not a re-design
@@ -33,6 +34,11 @@ AgentController::AgentController(NodeIndex id, const AgentParameters& parameters
 ControllerStep AgentController::step(const Measurement& measurement, double now) {
   ControllerStep out;
   out.averages = mailbox_averages(mailbox_, row_, now, scratch_);
+  out.message = make_message(parameters_, gains_, measurement);
+  if (row_.entries.empty()) {
+    // The self-loop design of an agent without in-neighbours (see the header).
+    out.averages.averages = {out.message.v, out.message.q, out.message.p, out.message.ed};
+  }
   out.rates = secondary_rates(parameters_, gains_, measurement, out.averages.averages);
   // Zero-order hold: the rate r_k is held over [t_k, t_k + h), so each set point (an
   // integrator of the law's output) advances by h r_k.
@@ -44,7 +50,6 @@ ControllerStep AgentController::step(const Measurement& measurement, double now)
   rates_ = out.rates;
   last_step_ = now;
 
-  out.message = make_message(parameters_, gains_, measurement);
   out.message.stamp = MessageStamp{id_, ++sequence_, now};
 
   ++counters_.steps;
@@ -68,6 +73,14 @@ void AgentController::set_row(WeightRow row) {
   row.validate();
   row_ = std::move(row);
   ++counters_.rows_installed;
+}
+
+void AgentController::shift_set_points(const SetPoints& delta) {
+  for (SetPoints* sp : {&held_, &next_}) {
+    sp->vn += delta.vn;
+    sp->q += delta.q;
+    sp->p += delta.p;
+  }
 }
 
 void AgentController::reset_set_points(const SetPoints& sp, double now) {

@@ -12,6 +12,11 @@
 //   4. holds r_k over [t_k, t_k + h) (zero-order hold on the integrators' inputs), so the set
 //      points ramp  sp(t) = sp_k + r_k (t - t_k)  and  sp_{k+1} = sp_k + h r_k,
 //   5. returns its own stamped message (sender, sequence, send_time = t_k) to publish.
+// An agent whose row is empty (no in-neighbour left after a fault) uses its own values as the
+// neighbour averages: the row-local closed form W v = l v has, without in-neighbours, only the
+// self-loop solution w_ii = l, so its consensus terms vanish and a leader still tracks its
+// reference (instead of the mailbox's skipped-sender bias pulling V, Q, P to 0).
+//
 // As h -> 0 with ideal links this is the forward-Euler discretisation of the continuous law,
 // hence converges to the continuous simulator's trajectories (tests/agent_simulator_test.cc).
 //
@@ -31,6 +36,9 @@ namespace perron::comm {
 struct AgentControllerOptions {
   double period = 0.01;  // h, s, the sampling period of this agent's loop
   MailboxOptions mailbox;
+  // The first message carries sequence_start + 1. An agent that restarts (rejoins the fleet)
+  // continues above its old sequence, since receivers never reset a sender's (mailbox.hpp).
+  std::uint64_t sequence_start = 0;
   // Throws InputError unless period is finite and > 0 and the mailbox options are valid.
   void validate() const;
 };
@@ -78,6 +86,9 @@ class AgentController {
   // New set points (plug-and-play initial state; a load picked up by the primary droop moves
   // the Q and P set points of the abstract plant). The held rate is cleared.
   void reset_set_points(const SetPoints& sp, double now);
+  // A jump of the set points by `delta` at any time in the hold interval (the ramp's rate is
+  // kept): the abstract plant's primary droop picking up a load moves Q and P at once.
+  void shift_set_points(const SetPoints& delta);
   // A change of V^r (leaders) or of the pinning (a backup leader taking over): from next step.
   void set_reference(double reference) { parameters_.reference = reference; }
   void set_pinning_gain(double b) { parameters_.pinning_gain = b; }

@@ -59,13 +59,21 @@ std::uint64_t link_seed(std::uint64_t seed, NodeIndex source, NodeIndex target) 
 
 Channel::Channel(const ChannelOptions& options, std::uint64_t seed, NodeIndex source,
                  NodeIndex target)
-    : options_(options), rng_(link_seed(seed, source, target)) {
+    : options_(options), state_(link_seed(seed, source, target)) {
   options_.validate();
   // Start in the stationary distribution: P(B) = p.
   if (options_.loss_model == LossModel::kGilbertElliott) bad_ = unit() < options_.loss;
 }
 
-double Channel::unit() { return static_cast<double>(rng_() >> 11) * 0x1.0p-53; }
+// SplitMix64 as a generator: the state advances by the golden-ratio increment and the output
+// is its mix; the top 53 bits give an exact uniform double in [0, 1).
+double Channel::unit() {
+  state_ += 0x9e3779b97f4a7c15ULL;
+  std::uint64_t z = state_;
+  z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9ULL;
+  z = (z ^ (z >> 27)) * 0x94d049bb133111ebULL;
+  return static_cast<double>((z ^ (z >> 31)) >> 11) * 0x1.0p-53;
+}
 
 std::optional<double> Channel::transmit(const AgentMessage&, double send_time) {
   ++counters_.sent;

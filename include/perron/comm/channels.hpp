@@ -18,13 +18,14 @@
 // a = p and r = 1 - p: memoryless, i.e. Bernoulli again (tests/channel_test.cc checks the
 // rate, the mean burst length and the lag-one correlation 1 - a - r against the parameters).
 //
-// Determinism: each channel owns its generator, seeded from (seed, j, i) by link_seed, so the
+// Determinism: each channel owns its generator (SplitMix64, Steele-Lea-Flood 2014: 8 bytes of
+// state, so a 10^4-agent fleet's links cost nothing to hold; std::mt19937_64 would be 2.5 kB
+// per link), seeded from (seed, j, i) by link_seed, so the
 // draws of one link never depend on how many messages other links carried, or in which order or
 // on which thread links are evaluated. Draws are mapped to doubles by our own exact formula
 // (top 53 bits), not by <random>'s distributions, which differ between standard libraries.
 #include <cstdint>
 #include <optional>
-#include <random>
 #include <string_view>
 
 #include "perron/comm/link.hpp"
@@ -69,7 +70,7 @@ class Channel final : public LinkModel {
  private:
   double unit();  // uniform [0, 1) from the top 53 bits of the engine
   ChannelOptions options_;
-  std::mt19937_64 rng_;
+  std::uint64_t state_;
   bool bad_ = false;
   ChannelCounters counters_;
 };

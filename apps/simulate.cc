@@ -19,6 +19,7 @@
 #include "perron/error.hpp"
 #include "perron/plotting.hpp"
 #include "perron/report.hpp"
+#include "perron/report_communication.hpp"
 #include "perron/scenario.hpp"
 #include "perron/simulator.hpp"
 #include "perron/stability.hpp"
@@ -106,7 +107,14 @@ int run_simulate(const SimulateArgs& args) {
   }
   ProgressBar progress(options.duration, !args.quiet);
   options.on_sample = [&progress](double t) { progress.update(t); };
-  const SimulationResult result = simulate(model, initial_state(scenario, model), options);
+  // A [communication] table: the agent-level, sampled simulator with its channels and faults.
+  std::optional<sim::AgentSimulationResult> agents;
+  if (scenario.communication) {
+    agents = sim::simulate_agents(model, initial_state(scenario, model),
+                                  communication_options(scenario, model, options));
+  }
+  const SimulationResult result =
+      agents ? agents->base : simulate(model, initial_state(scenario, model), options);
   progress.finish();
 
   // Outputs that cannot be written are a failure of the environment (RunFailure, exit 1). The
@@ -118,7 +126,8 @@ int run_simulate(const SimulateArgs& args) {
   if (ec) throw RunFailure("cannot create output directory: " + ec.message(), out.string());
   {
     const std::string timeseries = timeseries_csv(model, result);
-    const std::string summary = summary_json(scenario, model, result, stability);
+    const std::string summary = agents ? summary_json(scenario, model, *agents, stability)
+                                       : summary_json(scenario, model, result, stability);
     const OutputFile pair[] = {{out / "timeseries.csv", timeseries},
                                {out / "summary.json", summary}};
     write_files_atomic(pair);

@@ -54,6 +54,11 @@ EVENT_STYLE = {
     "reference": {"label": "reference change", "color": "black",
                   "linestyle": (0, (1, 4))},
 }
+# Faults and recoveries of agent-level runs (issue 8).
+for _kind in ("link_down", "agent_leave", "leader_fail"):
+    EVENT_STYLE[_kind] = {"label": "fault", "color": "tab:red", "linestyle": "--"}
+for _kind in ("link_up", "agent_join", "leader_failover"):
+    EVENT_STYLE[_kind] = {"label": "recovery", "color": "tab:green", "linestyle": "--"}
 OTHER_EVENT_STYLE = {"label": "event", "color": "0.7", "linestyle": ":"}
 SVG_HASHSALT = "perron"
 

@@ -15,6 +15,7 @@
 #include "perron/error.hpp"
 #include "perron/generators.hpp"
 #include "perron/graph_io.hpp"
+#include "scenario_communication.hpp"
 
 namespace perron {
 
@@ -307,6 +308,8 @@ Scenario parse_scenario(std::string_view text, const std::string& file) {
   } catch (const toml::parse_error& e) {
     throw InputError(std::string(e.description()), file, static_cast<int>(e.source().begin.line));
   }
+  // Issue 8's keys are read by src/scenario_communication.cc (taken out here, resolved below).
+  const detail::RawCommunication communication = detail::extract_communication(root, file);
   Scenario s;
   s.file = file;
   TableReader top(root, "scenario file", file);
@@ -525,6 +528,7 @@ Scenario parse_scenario(std::string_view text, const std::string& file) {
       }
     }
   }
+  detail::resolve_communication(communication, s);
   return s;
 }
 

@@ -12,6 +12,7 @@
 #include "perron/control_law.hpp"
 #include "perron/graph.hpp"
 #include "perron/network/network.hpp"
+#include "perron/scenario_communication.hpp"
 #include "perron/simulator.hpp"
 
 namespace perron {
@@ -57,6 +58,8 @@ struct Scenario {
   PlantModel plant = PlantModel::kAbstract;
   std::optional<network::NetworkSpec> network;  // set when plant == kNetwork
   bool secondary = true;                        // [control] secondary: false = primary droop only
+  // [communication] and its fault events: run on the agent-level simulator (issue 8).
+  std::optional<CommunicationSpec> communication;
 };
 
 Scenario parse_scenario(std::string_view toml_text, const std::string& file_name);

@@ -103,6 +103,52 @@ TEST(AgentSimulator, PeriodToZeroWithIdealLinksConvergesToTheContinuousSimulator
   }
 }
 
+TEST(AgentSimulator, IdealLinksGiveExactlyTheZeroOrderHoldDiscretisation) {
+  // Oracle, independent of the controller and the mailbox: with every rate computed from the
+  // fleet state at t_k (closed_loop_rhs_agentwise, the vectorised law) and held for h,
+  //   sp_{k+1} = sp_k + h r_k,   E_{k+1} = E_k - (KP/T) (P_k h + r_P,k h^2 / 2).
+  std::mt19937_64 rng(8306);
+  for (int trial = 0; trial < 3; ++trial) {
+    const ClosedLoopModel m =
+        testing::random_model_on(testing::random_strong_graph(6 + trial, 8, rng), 1, rng);
+    const auto x0 = moderate_state(m, rng);
+    const double h = 0x1p-6;
+    AgentSimulationOptions o = ideal_options(1.0, h);
+    o.base.output_interval = 4 * h;
+    const AgentSimulationResult r = simulate_agents(m, x0, o);
+    const auto n = static_cast<std::size_t>(m.num_agents());
+    std::vector<double> x = x0, dx(x.size());
+    const auto refs = model_references(m);
+    std::size_t row = 0;
+    for (int k = 0; k <= 64; ++k) {
+      if (k % 4 == 0) {
+        // Columns V, Q, Vn, E, P per agent.
+        const ConstStateView s(x, n);
+        for (std::size_t i = 0; i < n; ++i) {
+          const std::vector<double>& got = r.base.rows[row];
+          const double scale = 1.0 + std::abs(s.agent(i).vn) + std::abs(s.agent(i).e);
+          EXPECT_NEAR(got[n + i], s.q()[i], 1e-12 * scale) << trial << " k " << k;
+          EXPECT_NEAR(got[2 * n + i], s.vn()[i], 1e-12 * scale);
+          EXPECT_NEAR(got[3 * n + i], s.e()[i], 1e-12 * scale);
+          EXPECT_NEAR(got[4 * n + i], s.p()[i], 1e-12 * scale);
+        }
+        ++row;
+      }
+      closed_loop_rhs_agentwise(m, refs, x, dx);
+      StateView s(x, n);
+      const ConstStateView d(dx, n);
+      for (std::size_t i = 0; i < n; ++i) {
+        const double kp_t = m.agents[i].inv_capacity / m.gains.time_scale;
+        s.e()[i] -= kp_t * (s.p()[i] * h + d.p()[i] * h * h / 2);
+        s.vn()[i] += h * d.vn()[i];
+        s.q()[i] += h * d.q()[i];
+        s.p()[i] += h * d.p()[i];
+      }
+    }
+    EXPECT_EQ(row, r.base.rows.size());
+  }
+}
+
 // Two triangles A = {0, 1, 2} and B = {3, 4, 5} joined by 2 -> 3 and 5 -> 0; agent 0 leads.
 ClosedLoopModel fleet_on(const std::vector<Link>& links) {
   const Graph g = Graph::from_links(testing::numbered_ids(6, "b"), links);

@@ -32,12 +32,25 @@ AgentController::AgentController(NodeIndex id, const AgentParameters& parameters
 }
 
 ControllerStep AgentController::step(const Measurement& measurement, double now) {
+  const AgentMessage message = publish(measurement, now);
+  ControllerStep out = update(measurement, now);
+  out.message = message;
+  return out;
+}
+
+AgentMessage AgentController::publish(const Measurement& measurement, double now) {
+  AgentMessage message = make_message(parameters_, gains_, measurement);
+  message.stamp = MessageStamp{id_, ++sequence_, now};
+  return message;
+}
+
+ControllerStep AgentController::update(const Measurement& measurement, double now) {
   ControllerStep out;
   out.averages = mailbox_averages(mailbox_, row_, now, scratch_);
-  out.message = make_message(parameters_, gains_, measurement);
   if (row_.entries.empty()) {
     // The self-loop design of an agent without in-neighbours (see the header).
-    out.averages.averages = {out.message.v, out.message.q, out.message.p, out.message.ed};
+    const AgentMessage own = make_message(parameters_, gains_, measurement);
+    out.averages.averages = {own.v, own.q, own.p, own.ed};
   }
   out.rates = secondary_rates(parameters_, gains_, measurement, out.averages.averages);
   // Zero-order hold: the rate r_k is held over [t_k, t_k + h), so each set point (an
@@ -49,8 +62,6 @@ ControllerStep AgentController::step(const Measurement& measurement, double now)
   next_.p = held_.p + h * out.rates.p;
   rates_ = out.rates;
   last_step_ = now;
-
-  out.message.stamp = MessageStamp{id_, ++sequence_, now};
 
   ++counters_.steps;
   counters_.missing_neighbours += out.averages.missing;

@@ -299,7 +299,9 @@ class Fleet {
     next_k_[i] = k;
   }
 
-  void agent_sample(std::size_t i, double t);
+  void agent_publish(std::size_t i, double t);
+  void agent_update(std::size_t i, double t);
+  void finish_batch(double t);
   void apply_scenario_event(const Event& e, double t);
   void apply_fault(const FaultEvent& f, double t);
   void leave(std::size_t i, double t);
@@ -325,6 +327,12 @@ class Fleet {
   std::vector<Inbox> inbox_;
   std::vector<double> pinning_, references_, target_;
   std::vector<std::int64_t> next_k_;
+  std::vector<Measurement> measured_;  // y_k of the current sample instant
+  std::vector<std::size_t> batch_;     // agents sampling at the current instant
+  // Topology changes of the scenario events at one instant, applied together (finish_batch).
+  std::vector<NodeIndex> pending_receivers_;
+  std::vector<std::size_t> batch_reports_;
+  bool topology_pending_ = false;
   std::priority_queue<Sample, std::vector<Sample>, std::greater<>> queue_;
   std::vector<comm::WeightRow> deliveries_;  // designer messages in flight, by index
   std::vector<int> component_;               // per agent, -1 when absent
@@ -409,7 +417,36 @@ Objectives Fleet::measure(double t, std::vector<AgentState>& states) const {
   return o;
 }
 
-void Fleet::agent_sample(std::size_t i, double t) {
+// Phase A of a sample instant: the agent measures its device and publishes (every agent that
+// samples at t does this before any computes, see sample_batch).
+void Fleet::agent_publish(std::size_t i, double t) {
+  comm::AgentController& c = *controllers_[i];
+  CommunicationStats& st = result_.stats;
+  anchor(i, t);
+  // The set points at t_{k+1} are sp_k + h r_k exactly (the ZOH), whatever the rounding of
+  // t_{k+1} - t_k: the controller's end-of-hold value.
+  const SetPoints sp = c.set_points();
+  const AgentParameters& a = m_.agents[i];
+  measured_[i] = Measurement{sp.vn - a.droop_q * sp.q, sp.q, sp.p, e_anchor_[i]};
+  const AgentMessage message = c.publish(measured_[i], t);
+  const auto b = transposed_.row_offsets[i], e = transposed_.row_offsets[i + 1];
+  for (auto r = b; r < e; ++r) {
+    const auto k = static_cast<std::size_t>(transposed_.link_position[static_cast<std::size_t>(r)]);
+    const NodeIndex target = transposed_.out_neighbours[static_cast<std::size_t>(r)];
+    if (!link_active(k, static_cast<NodeIndex>(i), target)) continue;
+    ++st.sent;
+    const std::optional<double> at = channels_[k].transmit(message, t);
+    if (!at) {
+      ++st.lost;
+      continue;
+    }
+    if (*at - t > c_.period) ++st.delivered_late;
+    inbox_[static_cast<std::size_t>(target)].push({*at, message});
+  }
+}
+
+// Phase B: what has arrived by t enters the mailbox (in arrival order), then the law.
+void Fleet::agent_update(std::size_t i, double t) {
   comm::AgentController& c = *controllers_[i];
   Inbox& box = inbox_[i];
   CommunicationStats& st = result_.stats;
@@ -422,31 +459,10 @@ void Fleet::agent_sample(std::size_t i, double t) {
     else
       ++st.rejected;
   }
-  anchor(i, t);
-  // The set points at t_{k+1} are sp_k + h r_k exactly (the ZOH), whatever the rounding of
-  // t_{k+1} - t_k: the controller's end-of-hold value.
-  const SetPoints sp = c.set_points();
-  const AgentParameters& a = m_.agents[i];
-  const Measurement y{sp.vn - a.droop_q * sp.q, sp.q, sp.p, e_anchor_[i]};
-  const comm::ControllerStep step = c.step(y, t);
+  const comm::ControllerStep step = c.update(measured_[i], t);
   ++st.agent_steps;
   if (step.averages.used > 0)
     st.max_age_used = std::max(st.max_age_used, step.averages.max_age_since_send);
-  // Publish on every active out-link.
-  const auto b = transposed_.row_offsets[i], e = transposed_.row_offsets[i + 1];
-  for (auto r = b; r < e; ++r) {
-    const auto k = static_cast<std::size_t>(transposed_.link_position[static_cast<std::size_t>(r)]);
-    const NodeIndex target = transposed_.out_neighbours[static_cast<std::size_t>(r)];
-    if (!link_active(k, static_cast<NodeIndex>(i), target)) continue;
-    ++st.sent;
-    const std::optional<double> at = channels_[k].transmit(step.message, t);
-    if (!at) {
-      ++st.lost;
-      continue;
-    }
-    if (*at - t > c_.period) ++st.delivered_late;
-    inbox_[static_cast<std::size_t>(target)].push({*at, step.message});
-  }
   schedule_sample(i, next_k_[i] + 1);
 }
 
@@ -455,6 +471,21 @@ void Fleet::open_event(EventReport report) {
   report.after = last_objectives_;
   result_.events.push_back(std::move(report));
   open_.push_back(result_.events.size() - 1);
+}
+
+void Fleet::finish_batch(double t) {
+  if (topology_pending_) {
+    EventReport joint;
+    topology_changed(t, pending_receivers_, joint);
+    for (std::size_t r : batch_reports_) {
+      result_.events[r].rows_redesigned = joint.rows_redesigned;
+      result_.events[r].topology = joint.topology;
+    }
+    update_targets();
+  }
+  pending_receivers_.clear();
+  batch_reports_.clear();
+  topology_pending_ = false;
 }
 
 void Fleet::topology_changed(double t, const std::vector<NodeIndex>& receivers,
@@ -552,9 +583,10 @@ void Fleet::apply_fault(const FaultEvent& f, double t) {
       break;
     }
   }
-  topology_changed(t, receivers, report);
-  update_targets();
+  pending_receivers_.insert(pending_receivers_.end(), receivers.begin(), receivers.end());
+  topology_pending_ = true;
   open_event(std::move(report));
+  batch_reports_.push_back(result_.events.size() - 1);
 }
 
 void Fleet::apply_scenario_event(const Event& e, double t) {
@@ -618,6 +650,7 @@ AgentSimulationResult Fleet::run() {
 
   update_targets();
   next_k_.assign(nu_, 0);
+  measured_.resize(nu_);
   for (std::size_t i = 0; i < nu_; ++i)
     if (active_[i]) schedule_sample(i, 0);
 
@@ -635,22 +668,38 @@ AgentSimulationResult Fleet::run() {
     ++result_.stats.events_processed;
     // Class order at equal times: scenario events, designer deliveries/failover, output, agents.
     if (te_next <= to_next && te_next <= tq_next) {
-      const Scheduled& s = events[next_event++];
+      // Every scenario event at this instant, then one re-design for all their changes.
+      const double t = te_next;
       // A new event closes the segments of the previous ones.
-      if (!open_.empty() && result_.events[open_.front()].time < s.time) open_.clear();
-      if (s.fault)
-        apply_fault(o_.faults[s.index], s.time);
-      else
-        apply_scenario_event(so.events[s.index], s.time);
+      if (!open_.empty() && result_.events[open_.front()].time < t) open_.clear();
+      while (next_event < events.size() && events[next_event].time == t) {
+        const Scheduled& s = events[next_event++];
+        if (s.fault)
+          apply_fault(o_.faults[s.index], s.time);
+        else
+          apply_scenario_event(so.events[s.index], s.time);
+      }
+      finish_batch(t);
       continue;
     }
     if (tq_next < to_next || (tq_next == to_next && queue_.top().cls < 2)) {
       const Sample smp = queue_.top();
       queue_.pop();
       if (smp.cls == 3) {
-        const auto i = static_cast<std::size_t>(smp.index);
-        if (smp.generation != generation_[i] || !active_[i]) continue;
-        agent_sample(i, smp.t);
+        // Every agent sampling at this instant publishes, then every one computes.
+        batch_.clear();
+        auto take = [&](const Sample& x) {
+          const auto i = static_cast<std::size_t>(x.index);
+          if (x.generation == generation_[i] && active_[i]) batch_.push_back(i);
+        };
+        take(smp);
+        while (!queue_.empty() && queue_.top().t == smp.t && queue_.top().cls == 3) {
+          take(queue_.top());
+          queue_.pop();
+          ++result_.stats.events_processed;
+        }
+        for (std::size_t i : batch_) agent_publish(i, smp.t);
+        for (std::size_t i : batch_) agent_update(i, smp.t);
       } else if (smp.index == failover_index_) {
         // The backup takes over the failed leader's pinning and reference.
         const auto b = static_cast<std::size_t>(*c_.backup_leader);

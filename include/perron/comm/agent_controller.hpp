@@ -70,7 +70,15 @@ class AgentController {
 
   // One sample at t_k = now: the law on `measurement` and the fresh mailbox averages; the set
   // points advance over one period, sp <- sp + h r (ZOH). Returns the stamped message to send.
+  // Equal to publish(measurement, now) followed by update(measurement, now).
   ControllerStep step(const Measurement& measurement, double now);
+  // The two halves of a step, for a simulator of synchronous clocks that lets every agent
+  // publish its sample-time state before any agent computes (so that with ideal links each
+  // rate is computed from every neighbour's state at the same t_k, the exact ZOH system):
+  // publish stamps the message of `measurement` (next sequence, send_time = now); update
+  // computes the rates from the mailbox and advances the set points (message left default).
+  AgentMessage publish(const Measurement& measurement, double now);
+  ControllerStep update(const Measurement& measurement, double now);
 
   // The set points the plant sees at time t in the current hold interval [t_k, t_k + h]:
   // sp_k + r_k (t - t_k), with t clamped to that interval (before the first step: sp_0).

@@ -8,10 +8,15 @@
 // Time. Agent i samples at t = phase_i + k h (h = period), the k-th sample computed from k, not
 // accumulated, so clocks do not drift. A discrete-event loop orders everything by
 // (time, class, index): scenario events, then designer deliveries and failovers, then output
-// samples, then agent samples in ascending agent order. A message reaches its receiver's inbox
-// at its arrival time; the receiver takes every message that has arrived by its sample time
-// (in arrival order) into its mailbox just before it computes, which is exactly what a
-// mailbox read at that time would hold, since nothing else reads the mailbox.
+// samples, then agent samples. At one sample instant every agent sampling then first measures
+// and publishes, then every one takes what has arrived by then (in arrival order) into its
+// mailbox and computes: so with ideal links each rate is computed from all neighbours' states
+// at the same t_k, and the fleet is exactly the zero-order-hold discretisation of the law
+//     sp_{k+1} = sp_k + h r(y(t_k)),     E exact in between,
+// the system whose stability `perron analyze`'s sampling-period bound describes. (Taking
+// messages only at sample instants is what a mailbox read at that time would hold, since
+// nothing else reads the mailbox.) Scenario events at one instant are applied together: one
+// re-design and one topology report for all of them.
 //
 // Plant. The abstract plant (plant.hpp) between samples is integrated EXACTLY: with the ZOH the
 // set points ramp linearly, sp(t) = sp_k + r_k min(t - t_k, h), Q and P follow them, V = Vn -
@@ -119,7 +124,7 @@ struct EventReport {
   // settling tolerance until the next event (or the end); empty when it never does.
   std::optional<double> reconverge_time;
   std::optional<TopologyReport> topology;  // after a topology change
-  std::size_t rows_redesigned = 0;
+  std::size_t rows_redesigned = 0;         // by the events at this instant together
 };
 
 struct CommunicationStats {

@@ -279,6 +279,30 @@ TEST(AgentSimulator, LeaderFailsOverToTheBackupAfterTheTimeout) {
     EXPECT_FALSE(c.can_track_reference);
 }
 
+TEST(AgentSimulator, AChangeOfTheReferenceIsTrackedByTheSampledFleet) {
+  const ClosedLoopModel m = ring_both_ways();
+  AgentSimulationOptions o = ideal_options(40.0, 0.02);
+  o.base.output_interval = 0.1;
+  o.communication.channel.loss = 0.2;
+  o.communication.channel.delay = 0.01;
+  Event ref;
+  ref.kind = EventKind::kReference;
+  ref.time = 2.0;
+  ref.value = 1.05;
+  o.base.events = {ref};
+  const AgentSimulationResult r = simulate_agents(m, spread_state(m), o);
+  ASSERT_TRUE(r.base.completed);
+  ASSERT_EQ(r.events.size(), 1u);
+  EXPECT_EQ(r.events[0].kind, "reference");
+  EXPECT_GT(r.events[0].before.voltage, 1e-3);  // V* moved by 0.05 kappa_i
+  ASSERT_TRUE(r.events[0].reconverge_time);
+  for (NodeIndex i = 0; i < m.num_agents(); ++i) {
+    const auto iu = static_cast<std::size_t>(i);
+    EXPECT_NEAR(r.base.voltage_target[iu], m.agents[iu].kappa * 1.05, 1e-9);
+    EXPECT_NEAR(r.base.voltage.final_values[iu], m.agents[iu].kappa * 1.05, 1e-3);
+  }
+}
+
 TEST(AgentSimulator, AgentLeavesAndRejoinsWithItsOwnState) {
   std::mt19937_64 rng(8305);
   ClosedLoopModel m = testing::random_model_on(testing::random_strong_graph(8, 12, rng), 1, rng);

@@ -103,6 +103,34 @@ TEST(AgentSimulator, PeriodToZeroWithIdealLinksConvergesToTheContinuousSimulator
   }
 }
 
+TEST(AgentSimulator, AsynchronousClocksAlsoConvergeAtFirstOrder) {
+  // Each agent samples at phase_i + k h, phase_i = f_i h with f_i fixed in [0, 1): the clocks
+  // are not aligned, messages are up to one period old, and the error still halves with h.
+  std::mt19937_64 rng(8307);
+  const ClosedLoopModel m =
+      testing::random_model_on(testing::random_strong_graph(6, 6, rng), 1, rng);
+  const auto x0 = moderate_state(m, rng);
+  SimulationOptions cont;
+  cont.duration = 1.0;
+  cont.output_interval = 0.05;
+  cont.solver.rtol = 1e-11;
+  cont.solver.atol = 1e-13;
+  const SimulationResult ref = simulate(m, x0, cont);
+  std::uniform_real_distribution<double> f(0.0, 1.0);
+  std::vector<double> fraction(6);
+  for (double& x : fraction) x = f(rng);
+  std::vector<double> err;
+  for (const double h : {0x1p-9, 0x1p-10, 0x1p-11}) {
+    AgentSimulationOptions o = ideal_options(cont.duration, h);
+    for (double x : fraction) o.communication.phase.push_back(x * h);
+    err.push_back(max_trace_difference(simulate_agents(m, x0, o).base, ref));
+  }
+  EXPECT_GT(err[0] / err[1], 1.6) << err[0] << " " << err[1];
+  EXPECT_LT(err[0] / err[1], 2.4);
+  EXPECT_GT(err[1] / err[2], 1.6) << err[1] << " " << err[2];
+  EXPECT_LT(err[1] / err[2], 2.4);
+}
+
 TEST(AgentSimulator, IdealLinksGiveExactlyTheZeroOrderHoldDiscretisation) {
   // Oracle, independent of the controller and the mailbox: with every rate computed from the
   // fleet state at t_k (closed_loop_rhs_agentwise, the vectorised law) and held for h,

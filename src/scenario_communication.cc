@@ -149,6 +149,11 @@ void resolve_communication(const RawCommunication& raw, Scenario& s) {
                        [&](const Link& l) { return l.source == j && l.target == i; });
   };
 
+  if (s.plant == PlantModel::kNetwork)
+    throw InputError(
+        "[communication]: the agent-level simulator runs on the abstract plant only "
+        "(no network plant yet); remove [communication] or the network plant",
+        file, line_of(*raw.communication));
   CommunicationSpec spec;
   sim::CommunicationOptions& o = spec.options;
   {

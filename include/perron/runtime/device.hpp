@@ -13,6 +13,7 @@
 // written its set points for the current step, and a read() returns the state of one step.
 // Real-time devices report step = 0 and never wait.
 #include <cstdint>
+#include <optional>
 
 #include "perron/plant.hpp"
 
@@ -33,6 +34,10 @@ class Device {
   virtual DeviceReading read() = 0;
   // Writes the secondary set points; in lock-step also acknowledges `step` to the plant.
   virtual void write(const SetPoints& set_points, std::uint64_t step) = 0;
+  // The set points the device holds now, when it can tell (an inverter that reads its set-point
+  // registers back): an agent that starts or restarts continues from them instead of from its
+  // file's initial state. Devices that cannot tell return nullopt (the default).
+  virtual std::optional<SetPoints> read_set_points() { return std::nullopt; }
 };
 
 }  // namespace perron::runtime

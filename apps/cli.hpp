@@ -34,5 +34,6 @@ Runner add_analyze(CLI::App& app);
 Runner add_generate(CLI::App& app);
 Runner add_bench(CLI::App& app);
 Runner add_powerflow(CLI::App& app);
+Runner add_plant(CLI::App& app);  // runtime: SunSpec Modbus plant server
 
 }  // namespace perron::cli

@@ -59,8 +59,8 @@ auto ModbusDevice::with_retry(Clock::time_point deadline, const char* what, Op&&
       disconnect();
     }
     if (Clock::now() >= deadline)
-      throw RunFailure(fmt::format("{}: {} failed within {} s: {}", where(), what,
-                                   options_.timeout, last_error));
+      throw RunFailure(fmt::format("{}: {} failed within {} s: {}", where(), what, options_.timeout,
+                                   last_error));
     std::this_thread::sleep_for(std::chrono::milliseconds(20));
   }
 }
@@ -79,9 +79,8 @@ void ModbusDeviceOptions::validate() const {
 
 ModbusDevice::ModbusDevice(ModbusDeviceOptions options) : options_(std::move(options)) {
   options_.validate();
-  const auto deadline =
-      Clock::now() + std::chrono::duration_cast<Clock::duration>(
-                         std::chrono::duration<double>(options_.timeout));
+  const auto deadline = Clock::now() + std::chrono::duration_cast<Clock::duration>(
+                                           std::chrono::duration<double>(options_.timeout));
   with_retry(deadline, "connect", [] { return 0; });
 }
 
@@ -101,12 +100,11 @@ void ModbusDevice::disconnect() {
 void ModbusDevice::connect(Clock::time_point deadline) {
   disconnect();
   ctx_ = modbus_new_tcp(options_.host.c_str(), options_.port);
-  if (!ctx_) throw RunFailure(where() + ": cannot create a libmodbus context: " +
-                              modbus_strerror(errno));
+  if (!ctx_)
+    throw RunFailure(where() + ": cannot create a libmodbus context: " + modbus_strerror(errno));
   modbus_set_slave(ctx_, options_.unit_id);
   const double left = std::chrono::duration<double>(deadline - Clock::now()).count();
-  set_timeout(ctx_, std::min(options_.timeout, std::max(left, 1e-3)),
-              &modbus_set_response_timeout);
+  set_timeout(ctx_, std::min(options_.timeout, std::max(left, 1e-3)), &modbus_set_response_timeout);
   if (modbus_connect(ctx_) == -1) {
     const int err = errno;
     disconnect();
@@ -151,9 +149,8 @@ void ModbusDevice::discover() {
 
 DeviceReading ModbusDevice::read() {
   namespace ss = sunspec;
-  const auto deadline =
-      Clock::now() + std::chrono::duration_cast<Clock::duration>(
-                         std::chrono::duration<double>(options_.timeout));
+  const auto deadline = Clock::now() + std::chrono::duration_cast<Clock::duration>(
+                                           std::chrono::duration<double>(options_.timeout));
   ++counters_.reads;
   const auto poll = std::chrono::duration_cast<Clock::duration>(
       std::chrono::duration<double>(options_.poll_interval));
@@ -174,10 +171,10 @@ DeviceReading ModbusDevice::read() {
         return std::nullopt;
       }
       DeviceReading r;
-      r.measurement = ss::decode_measurement(ac[ss::measurement::kW - ss::measurement::kW],
-                                             ac[ss::measurement::kVar - ss::measurement::kW],
-                                             ac[ss::measurement::kLNV - ss::measurement::kW],
-                                             soc[0], scales_);
+      r.measurement =
+          ss::decode_measurement(ac[ss::measurement::kW - ss::measurement::kW],
+                                 ac[ss::measurement::kVar - ss::measurement::kW],
+                                 ac[ss::measurement::kLNV - ss::measurement::kW], soc[0], scales_);
       r.plant_time = static_cast<double>(time_us) * 1e-6;
       r.step = scales_.lock_step ? step : 0;
       return r;
@@ -197,12 +194,10 @@ DeviceReading ModbusDevice::read() {
 
 void ModbusDevice::write(const SetPoints& set_points, std::uint64_t step) {
   namespace ss = sunspec;
-  if (!std::isfinite(set_points.vn) || !std::isfinite(set_points.q) ||
-      !std::isfinite(set_points.p))
+  if (!std::isfinite(set_points.vn) || !std::isfinite(set_points.q) || !std::isfinite(set_points.p))
     throw RunFailure(where() + ": refusing to write non-finite set points");
-  const auto deadline =
-      Clock::now() + std::chrono::duration_cast<Clock::duration>(
-                         std::chrono::duration<double>(options_.timeout));
+  const auto deadline = Clock::now() + std::chrono::duration_cast<Clock::duration>(
+                                           std::chrono::duration<double>(options_.timeout));
   ++counters_.writes;
   const ss::RawSetPoints raw = ss::encode_set_points(set_points, scales_);
   std::uint16_t vendor[6] = {raw.vnset[0], raw.vnset[1]};
@@ -218,9 +213,8 @@ void ModbusDevice::write(const SetPoints& set_points, std::uint64_t step) {
 
 std::optional<SetPoints> ModbusDevice::read_set_points() {
   namespace ss = sunspec;
-  const auto deadline =
-      Clock::now() + std::chrono::duration_cast<Clock::duration>(
-                         std::chrono::duration<double>(options_.timeout));
+  const auto deadline = Clock::now() + std::chrono::duration_cast<Clock::duration>(
+                                           std::chrono::duration<double>(options_.timeout));
   return with_retry(deadline, "read set points", [&] {
     ss::RawSetPoints raw{};
     const auto w = read_registers(layout_.controls + ss::controls::kWSet, 2);

@@ -31,9 +31,6 @@ Clock::duration seconds(double s) {
   return std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(s));
 }
 
-// After the plant has finished, a server keeps answering for this long (or until its clients
-// have gone) so that agents can read the last step and stop by themselves.
-constexpr double kLingerSeconds = 2.0;
 constexpr int kSelectTickMicroseconds = 50000;
 
 // The registers an agent may write, as whole points (address, size): 704 WSet and VarSet, the
@@ -78,6 +75,8 @@ void PlantServerOptions::validate() const {
   require_positive(period, "plant: period");
   require_positive(duration, "plant: duration");
   require_positive(lock_step_timeout, "plant: lock_step_timeout");
+  if (!std::isfinite(linger) || linger < 0.0)
+    throw InputError("plant: linger must be finite and >= 0, got " + format_number(linger));
   if (max_connections < 1)
     throw InputError(fmt::format("plant: max_connections must be >= 1, got {}", max_connections));
   if (duration / period > 1e9)
@@ -114,15 +113,16 @@ PlantServer::PlantServer(PlantSetup setup, PlantServerOptions options)
   if (n == 0) throw InputError("plant: the fleet has no agents");
   if (setup_.ids.size() != n || setup_.set_points.size() != n ||
       setup_.plant_state.size() != setup_.plant->state_size())
-    throw InputError(fmt::format("plant: setup sizes (ids {}, set points {}, state {}) do not match "
-                                 "the plant ({} agents, state {})",
-                                 setup_.ids.size(), setup_.set_points.size(),
-                                 setup_.plant_state.size(), n, setup_.plant->state_size()));
+    throw InputError(
+        fmt::format("plant: setup sizes (ids {}, set points {}, state {}) do not match "
+                    "the plant ({} agents, state {})",
+                    setup_.ids.size(), setup_.set_points.size(), setup_.plant_state.size(), n,
+                    setup_.plant->state_size()));
   if (setup_.capacity_wh.empty()) setup_.capacity_wh.assign(n, NAN);
   if (setup_.capacity_wh.size() != n) throw InputError("plant: one capacity per agent expected");
   if (options_.port_base > 0 && options_.port_base + n - 1 > 65535)
-    throw InputError(fmt::format("plant: port base {} + {} agents runs past port 65535",
-                                 options_.port_base, n));
+    throw InputError(
+        fmt::format("plant: port base {} + {} agents runs past port 65535", options_.port_base, n));
   for (const auto& sp : setup_.set_points)
     if (!std::isfinite(sp.vn) || !std::isfinite(sp.q) || !std::isfinite(sp.p))
       throw InputError("plant: initial set points must be finite");
@@ -166,8 +166,9 @@ void PlantServer::start() {
     Agent& a = *agents_[i];
     const int port = options_.port_base == 0 ? 0 : options_.port_base + static_cast<int>(i);
     a.ctx = modbus_new_tcp(options_.host.c_str(), port);
-    if (!a.ctx) throw RunFailure(fmt::format("plant: cannot create a Modbus server for {}:{}: {}",
-                                             options_.host, port, modbus_strerror(errno)));
+    if (!a.ctx)
+      throw RunFailure(fmt::format("plant: cannot create a Modbus server for {}:{}: {}",
+                                   options_.host, port, modbus_strerror(errno)));
     // A request's remaining bytes must follow its first within 0.1 s, else the client is dropped.
     modbus_set_byte_timeout(a.ctx, 0, 100000);
     modbus_set_indication_timeout(a.ctx, 0, 100000);
@@ -383,8 +384,8 @@ void PlantServer::serve(std::size_t i) {
   Agent& a = *agents_[i];
   std::vector<std::uint8_t> query(MODBUS_TCP_MAX_ADU_LENGTH);
   while (!stop_) {
-    if (finished_ && (a.clients.empty() || Clock::now() > finished_at_.load() +
-                                                              seconds(kLingerSeconds)))
+    if (finished_ &&
+        (a.clients.empty() || Clock::now() > finished_at_.load() + seconds(options_.linger)))
       break;
     fd_set set;
     FD_ZERO(&set);
@@ -489,8 +490,9 @@ void PlantServer::handle(std::size_t i, void* vctx, const std::uint8_t* q, int l
     if (modbus_reply(ctx, q, length, a.mapping) < 0) return;
     a.set = *sp;
     a.ack = ss::decode_uint64(
-        std::span<const std::uint16_t>(next).subspan(ss::kLockstepAddress + ss::lockstep::kStepAck -
-                                                     ss::kBaseAddress).first<4>());
+        std::span<const std::uint16_t>(next)
+            .subspan(ss::kLockstepAddress + ss::lockstep::kStepAck - ss::kBaseAddress)
+            .first<4>());
     cv_.notify_all();
     return;
   }
@@ -510,9 +512,10 @@ void PlantServer::handle(std::size_t i, void* vctx, const std::uint8_t* q, int l
 ScenarioPlant::ScenarioPlant(const Scenario& scenario, const ss::MapSettings& map)
     : model_(scenario_model(scenario)) {
   if (scenario.plant == PlantModel::kNetwork)
-    throw InputError("perron plant serves the abstract plant only; the network plant ([plant] "
-                     "model = \"network\") is not available to it yet",
-                     scenario.file);
+    throw InputError(
+        "perron plant serves the abstract plant only; the network plant ([plant] "
+        "model = \"network\") is not available to it yet",
+        scenario.file);
   map.validate();
   plant_ = std::make_unique<AbstractFleetPlant>(model_);
   const std::vector<double> x0 = initial_state(scenario, model_);
@@ -571,9 +574,11 @@ PlantFleet parse_plant_fleet(std::string_view text, const std::string& file) {
     throw InputError(std::string(e.description()), file, static_cast<int>(e.source().begin.line));
   }
   PlantFleet fleet;
-  fleet.scenario = parse_scenario(without_runtime_tables(text), file);
   const toml::node* rt = root.get("runtime");
-  if (!rt) return fleet;
+  if (!rt) {
+    fleet.scenario = parse_scenario(text, file);
+    return fleet;
+  }
   const toml::table* t = rt->as_table();
   const auto line = [](const toml::node& n) { return static_cast<int>(n.source().begin.line); };
   if (!t) throw InputError("'runtime' must be a table [runtime]", file, line(*rt));
@@ -581,8 +586,10 @@ PlantFleet parse_plant_fleet(std::string_view text, const std::string& file) {
     const toml::node* n = t->get(key);
     if (!n) return std::nullopt;
     std::optional<double> v;
-    if (auto d = n->value_exact<double>()) v = *d;
-    else if (auto i = n->value_exact<std::int64_t>()) v = static_cast<double>(*i);
+    if (auto d = n->value_exact<double>())
+      v = *d;
+    else if (auto i = n->value_exact<std::int64_t>())
+      v = static_cast<double>(*i);
     if (!v || !std::isfinite(*v) || *v <= 0.0)
       throw InputError("[runtime]: '" + std::string(key) + "' must be a finite number > 0", file,
                        line(*n));
@@ -602,6 +609,7 @@ PlantFleet parse_plant_fleet(std::string_view text, const std::string& file) {
                        line(*n));
     fleet.modbus_port_base = static_cast<int>(*i);
   }
+  fleet.scenario = parse_scenario(without_runtime_tables(text), file);
   return fleet;
 }
 

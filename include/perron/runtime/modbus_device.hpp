@@ -29,9 +29,9 @@ namespace perron::runtime {
 struct ModbusDeviceOptions {
   std::string host = "127.0.0.1";
   int port = 1502;
-  int unit_id = 1;             // Modbus unit identifier (1..247; TCP servers often ignore it)
-  double timeout = 5.0;        // s: bound of every call (lock-step wait, reconnection) and of
-                               // each Modbus response
+  int unit_id = 1;              // Modbus unit identifier (1..247; TCP servers often ignore it)
+  double timeout = 5.0;         // s: bound of every call (lock-step wait, reconnection) and of
+                                // each Modbus response
   double poll_interval = 2e-4;  // s: between polls of Step in lock-step
   // Throws InputError naming the violated constraint.
   void validate() const;
@@ -39,9 +39,9 @@ struct ModbusDeviceOptions {
 
 struct ModbusDeviceCounters {
   std::uint64_t reads = 0, writes = 0;
-  std::uint64_t reconnects = 0;   // connections re-established after a failure
-  std::uint64_t torn_reads = 0;   // real time: the plant moved between the reads, read again
-  std::uint64_t step_polls = 0;   // lock-step: polls of Step that found no new step
+  std::uint64_t reconnects = 0;  // connections re-established after a failure
+  std::uint64_t torn_reads = 0;  // real time: the plant moved between the reads, read again
+  std::uint64_t step_polls = 0;  // lock-step: polls of Step that found no new step
 };
 
 class ModbusDevice final : public Device {

@@ -49,13 +49,16 @@ struct PlantServerOptions {
   std::string host = "127.0.0.1";
   // BESS i is served on port_base + i. 0: every server on an ephemeral port (tests; ports()).
   int port_base = 15020;
-  double period = 0.01;   // s, the plant's step h
+  double period = 0.01;  // s, the plant's step h
   bool lock_step = false;
   double duration = 10.0;  // s of plant time; the plant stops by itself once it has reached it
   // Lock-step: wall seconds a step may wait for its acknowledgements before the plant gives up
   // (stops, outcome.failure names the agents it waited for).
   double lock_step_timeout = 30.0;
   int max_connections = 8;  // per BESS server
+  // After the plant has finished, a server keeps answering for this long (s), or until its
+  // clients have gone, so that agents can read the last step and stop by themselves.
+  double linger = 2.0;
   sunspec::MapSettings map;
   // Throws InputError naming the violated constraint.
   void validate() const;
@@ -69,10 +72,10 @@ struct LoadStep {
 };
 
 struct PlantOutcome {
-  bool completed = false;  // reached `duration`
-  std::string failure;     // why not (lock-step stall), empty otherwise
-  double end_time = 0.0;   // plant time at the end
-  std::uint64_t steps = 0;  // periods integrated
+  bool completed = false;                      // reached `duration`
+  std::string failure;                         // why not (lock-step stall), empty otherwise
+  double end_time = 0.0;                       // plant time at the end
+  std::uint64_t steps = 0;                     // periods integrated
   std::uint64_t requests = 0, exceptions = 0;  // Modbus requests served, exception replies
   std::uint64_t late_periods = 0;  // real time: periods that started after their wall time
 };
@@ -84,7 +87,7 @@ struct PlantSetup {
   std::vector<double> plant_state;    // the plant's own state x(0), size plant->state_size()
   std::vector<SetPoints> set_points;  // u(0), one per agent
   std::vector<LoadStep> loads;
-  std::vector<double> capacity_wh;    // nameplate per agent (802 WHRtg); NaN: not implemented
+  std::vector<double> capacity_wh;  // nameplate per agent (802 WHRtg); NaN: not implemented
 };
 
 class PlantServer {
@@ -118,9 +121,9 @@ class PlantServer {
   struct Agent;
   void serve(std::size_t i);
   void run_plant();
-  void advance(double h);           // under lock
-  void publish();                   // under lock
-  void record();                    // under lock
+  void advance(double h);  // under lock
+  void publish();          // under lock
+  void record();           // under lock
   void handle(std::size_t i, void* ctx, const std::uint8_t* query, int length);
   void thread_done();
   std::vector<SetPoints> effective_set_points() const;

@@ -1,0 +1,327 @@
+// The plant server: in lock-step it advances exactly when every agent has acknowledged the
+// step (not before, once after); what it integrates equals the ODE solved by hand (for the
+// abstract plant at held set points E(t) is linear in t: E(t) = E0 - KP (P t + dP (t - te)^+) / T,
+// a load step dP at te); malformed Modbus requests are answered with exceptions and never stop
+// the server; every server stops by itself at its duration, on request and on a stalled
+// lock-step, within bounded time; fleet files give the [runtime] keys with their lines.
+#include "perron/runtime/plant_server.hpp"
+
+#include <gtest/gtest.h>
+#include <modbus/modbus.h>
+#include <netinet/in.h>
+#include <sys/socket.h>
+#include <unistd.h>
+
+#include <chrono>
+#include <cmath>
+#include <sstream>
+#include <thread>
+
+#include "perron/error.hpp"
+#include "perron/runtime/modbus_device.hpp"
+
+namespace perron::runtime {
+namespace {
+
+namespace ss = sunspec;
+using Clock = std::chrono::steady_clock;
+
+constexpr const char* kTwoAgents = R"(
+[scenario]
+name = "two"
+duration = 1.0
+output_interval = 0.01
+[control]
+time_scale = 2.0
+[[agent]]
+id = "B1"
+kappa = 1.0
+droop_q = 0.5
+inv_capacity = 0.5
+soc0 = 0.8
+p0 = 0.1
+q0 = 0.2
+leader = true
+[[agent]]
+id = "B2"
+kappa = 1.05
+droop_q = 0.25
+inv_capacity = 0.25
+soc0 = 0.6
+p0 = 0.05
+q0 = 0.1
+[[link]]
+from = "B1"
+to = "B2"
+[[link]]
+from = "B2"
+to = "B1"
+[[event]]
+time = 0.035
+kind = "load"
+agent = "B2"
+dP = 0.02
+dQ = 0.03
+)";
+
+PlantServerOptions lock_step_options(double duration = 1.0) {
+  PlantServerOptions o;
+  o.port_base = 0;
+  o.lock_step = true;
+  o.duration = duration;
+  o.period = 0.01;
+  o.lock_step_timeout = 5.0;
+  return o;
+}
+
+ModbusDeviceOptions device_at(int port) {
+  ModbusDeviceOptions o;
+  o.port = port;
+  o.timeout = 2.0;
+  return o;
+}
+
+// Waits (bounded) until `pred` holds.
+template <class Pred>
+bool eventually(Pred pred, double seconds = 2.0) {
+  const auto end = Clock::now() + std::chrono::milliseconds(static_cast<int>(seconds * 1000));
+  while (Clock::now() < end) {
+    if (pred()) return true;
+    std::this_thread::sleep_for(std::chrono::milliseconds(1));
+  }
+  return pred();
+}
+
+// The rows of the plant's log as numbers.
+std::vector<std::vector<double>> rows_of(const std::string& csv) {
+  std::vector<std::vector<double>> rows;
+  std::istringstream in(csv);
+  std::string line;
+  std::getline(in, line);  // header
+  while (std::getline(in, line)) {
+    std::vector<double> row;
+    std::istringstream cells(line);
+    std::string cell;
+    while (std::getline(cells, cell, ',')) row.push_back(std::stod(cell));
+    rows.push_back(row);
+  }
+  return rows;
+}
+
+TEST(PlantServerLockStep, AdvancesExactlyAfterEveryAcknowledgement) {
+  const Scenario sc = parse_scenario(kTwoAgents, "two.toml");
+  ScenarioPlant fleet(sc, ss::MapSettings{});
+  PlantServer server(fleet.setup(), lock_step_options());
+  server.start();
+  ModbusDevice b1(device_at(server.ports()[0])), b2(device_at(server.ports()[1]));
+  for (std::uint64_t k = 1; k <= 5; ++k) {
+    const auto r1 = b1.read();
+    const auto r2 = b2.read();
+    ASSERT_EQ(r1.step, k);
+    ASSERT_EQ(r2.step, k);
+    EXPECT_DOUBLE_EQ(r1.plant_time, 0.01 * static_cast<double>(k - 1));
+    b1.write(*b1.read_set_points(), k);
+    // One of two acknowledgements: the plant must not move.
+    std::this_thread::sleep_for(std::chrono::milliseconds(30));
+    EXPECT_EQ(server.step(), k);
+    b2.write(*b2.read_set_points(), k);
+    EXPECT_TRUE(eventually([&] { return server.step() == k + 1; }));
+    std::this_thread::sleep_for(std::chrono::milliseconds(10));
+    EXPECT_EQ(server.step(), k + 1);  // once, not twice
+  }
+  server.request_stop();
+  EXPECT_TRUE(server.wait_for(2.0));
+}
+
+// The ODE oracle: agents hold their initial set points, so for the abstract plant
+//   E_i(t) = E_i(0) - KP_i (P_i t + dP_i (t - te)^+) / T,   V = Vn - KQ (Q + dQ (t >= te)).
+TEST(PlantServerLockStep, IntegratesTheAbstractPlantExactly) {
+  const Scenario sc = parse_scenario(kTwoAgents, "two.toml");
+  ScenarioPlant fleet(sc, ss::MapSettings{});
+  const double h = 0.01, T = 2.0, te = 0.035;
+  PlantServer server(fleet.setup(), lock_step_options(0.1));
+  server.start();
+  {
+    ModbusDevice b1(device_at(server.ports()[0])), b2(device_at(server.ports()[1]));
+    const auto held1 = *b1.read_set_points();
+    const auto held2 = *b2.read_set_points();
+    for (std::uint64_t k = 1; k <= 10; ++k) {
+      const auto r2 = b2.read();
+      (void)b1.read();
+      const double t = r2.plant_time;
+      const double e2 = 0.6 - 0.25 * (0.05 * t + 0.02 * std::max(0.0, t - te)) / T;
+      EXPECT_NEAR(r2.measurement.soc, e2, 0.5e-4 + 1e-12) << "t = " << t;
+      const double q2 = 0.1 + (t >= te ? 0.03 : 0.0);
+      EXPECT_NEAR(r2.measurement.q, q2, 0.5e-4 + 1e-12) << "t = " << t;
+      EXPECT_NEAR(r2.measurement.v, held2.vn - 0.25 * q2, 0.5e-2 / 230 + 1e-6) << "t = " << t;
+      b1.write(held1, k);
+      b2.write(held2, k);
+    }
+  }  // the agents disconnect: the servers need not linger
+  // The plant's own log is the exact (unquantised) trajectory: E to rounding.
+  EXPECT_TRUE(server.wait_for(3.0));
+  const PlantOutcome out = server.wait();
+  EXPECT_TRUE(out.completed) << out.failure;
+  EXPECT_EQ(out.steps, 10u);
+  const auto rows = rows_of(server.log_csv());
+  ASSERT_EQ(rows.size(), 11u);  // t = 0, h, .., 10 h
+  for (std::size_t k = 0; k < rows.size(); ++k) {
+    const double t = rows[k][0];
+    EXPECT_NEAR(t, h * static_cast<double>(k), 1e-15);
+    // Columns: time, V[B1], V[B2], Q[..], Vn[..], E[B1], E[B2], P[..].
+    const double e1 = 0.8 - 0.5 * 0.1 * t / T;
+    const double e2 = 0.6 - 0.25 * (0.05 * t + 0.02 * std::max(0.0, t - te)) / T;
+    EXPECT_NEAR(rows[k][7], e1, 1e-14);
+    EXPECT_NEAR(rows[k][8], e2, 1e-14);
+    EXPECT_NEAR(rows[k][10], 0.05 + (t >= te ? 0.02 : 0.0), 1e-6);  // P[B2] as delivered
+  }
+}
+
+TEST(PlantServer, StopsByItselfAtItsDurationInRealTime) {
+  const Scenario sc = parse_scenario(kTwoAgents, "two.toml");
+  ScenarioPlant fleet(sc, ss::MapSettings{});
+  PlantServerOptions o = lock_step_options(0.2);
+  o.lock_step = false;
+  PlantServer server(fleet.setup(), o);
+  const auto t0 = Clock::now();
+  server.start();
+  ASSERT_TRUE(server.wait_for(5.0));
+  const double wall = std::chrono::duration<double>(Clock::now() - t0).count();
+  const PlantOutcome out = server.wait();
+  EXPECT_TRUE(out.completed);
+  EXPECT_EQ(out.steps, 20u);
+  EXPECT_NEAR(out.end_time, 0.2, 1e-12);
+  EXPECT_GE(wall, 0.2);  // real time: not faster than the wall clock
+}
+
+TEST(PlantServer, StopsOnRequestAndOnAStalledLockStep) {
+  const Scenario sc = parse_scenario(kTwoAgents, "two.toml");
+  ScenarioPlant fleet(sc, ss::MapSettings{});
+  {
+    PlantServer server(fleet.setup(), lock_step_options());
+    server.start();
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+    const auto t0 = Clock::now();
+    server.request_stop();
+    EXPECT_TRUE(server.wait_for(1.0));
+    EXPECT_LT(std::chrono::duration<double>(Clock::now() - t0).count(), 1.0);
+    EXPECT_FALSE(server.wait().completed);
+  }
+  PlantServerOptions o = lock_step_options();
+  o.lock_step_timeout = 0.2;
+  o.linger = 0.1;
+  PlantServer server(fleet.setup(), o);
+  server.start();
+  ModbusDevice b1(device_at(server.ports()[0]));
+  b1.write(*b1.read_set_points(), b1.read().step);
+  ASSERT_TRUE(server.wait_for(3.0));
+  const PlantOutcome out = server.wait();
+  EXPECT_FALSE(out.completed);
+  EXPECT_NE(out.failure.find("not acknowledged within 0.2 s by B2"), std::string::npos)
+      << out.failure;
+}
+
+TEST(PlantServer, AnswersMalformedRequestsWithExceptions) {
+  const Scenario sc = parse_scenario(kTwoAgents, "two.toml");
+  ScenarioPlant fleet(sc, ss::MapSettings{});
+  PlantServer server(fleet.setup(), lock_step_options());
+  server.start();
+  const int port = server.ports()[0];
+  modbus_t* ctx = modbus_new_tcp("127.0.0.1", port);
+  modbus_set_response_timeout(ctx, 1, 0);
+  ASSERT_EQ(modbus_connect(ctx), 0);
+  std::uint16_t regs[4];
+  std::uint8_t bits[4];
+  const auto expect_exception = [&](int rc, int err, const char* what) {
+    EXPECT_EQ(rc, -1) << what;
+    EXPECT_EQ(errno, err) << what << ": " << modbus_strerror(errno);
+  };
+  expect_exception(modbus_read_registers(ctx, 0, 2, regs), EMBXILADD, "read below the map");
+  expect_exception(modbus_read_registers(ctx, ss::kBaseAddress + ss::kMapSize - 1, 2, regs),
+                   EMBXILADD, "read past the map");
+  expect_exception(modbus_read_input_registers(ctx, ss::kBaseAddress, 2, regs), EMBXILADD,
+                   "input registers");
+  expect_exception(modbus_read_bits(ctx, 0, 4, bits), EMBXILADD, "coils");
+  expect_exception(modbus_write_register(ctx, ss::kMeasurementAddress, 1), EMBXILADD,
+                   "write a read-only register (701 ID)");
+  expect_exception(modbus_write_register(ctx, ss::kControlsAddress + ss::controls::kWSet, 1),
+                   EMBXILADD, "write half of WSet");
+  std::uint16_t ni[2] = {0x8000, 0x0000};
+  expect_exception(modbus_write_registers(ctx, ss::kLockstepAddress + ss::lockstep::kVnSet, 2, ni),
+                   EMBXILVAL, "VnSet 'not implemented'");
+  expect_exception(
+      modbus_mask_write_register(ctx, ss::kControlsAddress + ss::controls::kWSet, 0xFFFF, 0),
+      EMBXILFUN, "mask write");
+  // An unknown function code, sent raw: libmodbus answers ILLEGAL_FUNCTION.
+  const std::uint8_t raw[] = {0xFF, 0x41, 0x00, 0x00};
+  ASSERT_GT(modbus_send_raw_request(ctx, raw, sizeof raw), 0);
+  std::uint8_t rsp[MODBUS_TCP_MAX_ADU_LENGTH];
+  // A raw confirmation comes back as bytes: MBAP (7), function | 0x80, exception code.
+  ASSERT_EQ(modbus_receive_confirmation(ctx, rsp), 9);
+  EXPECT_EQ(rsp[7], 0x41 | 0x80);
+  EXPECT_EQ(rsp[8], MODBUS_EXCEPTION_ILLEGAL_FUNCTION);
+  // The connection still serves good requests.
+  EXPECT_EQ(modbus_read_registers(ctx, ss::kBaseAddress, 2, regs), 2);
+  EXPECT_EQ(regs[0], ss::kMarkerHigh);
+  modbus_close(ctx);
+  modbus_free(ctx);
+
+  // Garbage on a raw socket (a wrong protocol id, then a truncated frame): the server drops
+  // that client and keeps serving others.
+  const int fd = ::socket(AF_INET, SOCK_STREAM, 0);
+  sockaddr_in addr{};
+  addr.sin_family = AF_INET;
+  addr.sin_port = htons(static_cast<std::uint16_t>(port));
+  addr.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+  ASSERT_EQ(::connect(fd, reinterpret_cast<sockaddr*>(&addr), sizeof addr), 0);
+  const std::uint8_t junk[] = {0x00, 0x01, 0xBE, 0xEF, 0x00, 0xFF, 0x01, 0x10, 0x9C, 0x40};
+  ASSERT_EQ(::send(fd, junk, sizeof junk, MSG_NOSIGNAL), static_cast<ssize_t>(sizeof junk));
+  std::this_thread::sleep_for(std::chrono::milliseconds(300));
+  ::close(fd);
+  ModbusDevice b1(device_at(port));
+  EXPECT_EQ(b1.read().step, 1u);
+  server.request_stop();
+  ASSERT_TRUE(server.wait_for(2.0));
+  const PlantOutcome out = server.wait();
+  EXPECT_GE(out.exceptions, 9u);
+}
+
+TEST(PlantServerOptions, ValidateNamesTheConstraint) {
+  PlantServerOptions o;
+  o.period = 0.0;
+  EXPECT_THROW(o.validate(), InputError);
+  o = {};
+  o.port_base = 70000;
+  EXPECT_THROW(o.validate(), InputError);
+  o = {};
+  o.duration = NAN;
+  EXPECT_THROW(o.validate(), InputError);
+}
+
+TEST(PlantFleet, ReadsItsRuntimeKeysAndKeepsScenarioLines) {
+  const std::string text = std::string(kTwoAgents) +
+                           "[runtime]\nperiod = 0.02\nlock_step = true\nmodbus_port_base = 16000\n"
+                           "base_port = 47000\n";
+  const PlantFleet f = parse_plant_fleet(text, "fleet.toml");
+  EXPECT_EQ(f.period, 0.02);
+  EXPECT_TRUE(f.lock_step);
+  EXPECT_EQ(f.modbus_port_base, 16000);
+  EXPECT_FALSE(f.duration.has_value());
+  EXPECT_EQ(f.scenario.agents.size(), 2u);
+  try {
+    parse_plant_fleet("[runtime]\nperiod = -1\n", "fleet.toml");
+    FAIL();
+  } catch (const InputError& e) {
+    EXPECT_EQ(e.line(), 2);
+  }
+  // A scenario error after the [runtime] table keeps its own line number.
+  try {
+    parse_plant_fleet(std::string("[runtime]\nperiod = 0.1\n[scenario]\nnam = 1\n"), "f.toml");
+    FAIL();
+  } catch (const InputError& e) {
+    EXPECT_EQ(e.line(), 4) << e.located();
+  }
+}
+
+}  // namespace
+}  // namespace perron::runtime

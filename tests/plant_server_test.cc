@@ -177,6 +177,44 @@ TEST(PlantServerLockStep, IntegratesTheAbstractPlantExactly) {
   }
 }
 
+// Changing set points: B1 commands P_k = 0.1 + 0.01 k at step k. With the ramp the battery
+// integrates the trapezoid of the commands, E(t_K) = E0 - (KP / T) h sum_k (P_{k-1} + P_k) / 2;
+// with a step it integrates the commands themselves, E0 - (KP / T) h sum_k P_k.
+TEST(PlantServerLockStep, RampOrStepOfTheSetPointsIsIntegratedExactly) {
+  const Scenario sc = parse_scenario(kTwoAgents, "two.toml");
+  ScenarioPlant fleet(sc, ss::MapSettings{});
+  const double h = 0.01, T = 2.0, KP = 0.5;
+  for (const bool ramp : {true, false}) {
+    PlantServerOptions o = lock_step_options(0.1);
+    o.ramp = ramp;
+    PlantServer server(fleet.setup(), o);
+    server.start();
+    {
+      ModbusDevice b1(device_at(server.ports()[0])), b2(device_at(server.ports()[1]));
+      const auto held2 = *b2.read_set_points();
+      SetPoints sp1 = *b1.read_set_points();
+      for (std::uint64_t k = 1; k <= 10; ++k) {
+        (void)b1.read();
+        (void)b2.read();
+        sp1.p = 0.1 + 0.01 * static_cast<double>(k);
+        b1.write(sp1, k);
+        b2.write(held2, k);
+      }
+    }
+    ASSERT_TRUE(server.wait_for(3.0));
+    const auto rows = rows_of(server.log_csv());
+    ASSERT_EQ(rows.size(), 11u);
+    double e1 = 0.8;
+    for (std::size_t k = 1; k < rows.size(); ++k) {
+      const double prev = 0.1 + 0.01 * static_cast<double>(k - 1);
+      const double next = 0.1 + 0.01 * static_cast<double>(k);
+      e1 -= KP / T * h * (ramp ? 0.5 * (prev + next) : next);
+      EXPECT_NEAR(rows[k][7], e1, 1e-14) << (ramp ? "ramp" : "step") << ", k = " << k;
+      EXPECT_NEAR(rows[k][9], next, 1e-12);  // P[B1] delivered at t_k: the command reached
+    }
+  }
+}
+
 TEST(PlantServer, StopsByItselfAtItsDurationInRealTime) {
   const Scenario sc = parse_scenario(kTwoAgents, "two.toml");
   ScenarioPlant fleet(sc, ss::MapSettings{});

@@ -19,6 +19,7 @@
 
 #include "perron/closed_loop.hpp"
 #include "perron/error.hpp"
+#include "perron/simulator.hpp"
 
 namespace perron::runtime {
 
@@ -92,7 +93,8 @@ struct PlantServer::Agent {
   modbus_mapping_t* mapping = nullptr;
   ss::MapSettings settings;
   ss::ClientScales scales;  // decoded from the agent's own map, so writes decode as clients encode
-  SetPoints set;            // as written by the agent
+  SetPoints set;            // as written by the agent (the target of the current period)
+  SetPoints from;           // where the set points stood at the start of the current period
   double dP = 0.0, dQ = 0.0;  // load offsets picked up by the primary droop
   std::uint64_t ack = 0;
 
@@ -139,7 +141,7 @@ PlantServer::PlantServer(PlantSetup setup, PlantServerOptions options)
   x_ = setup_.plant_state;
   for (std::size_t i = 0; i < n; ++i) {
     auto a = std::make_unique<Agent>();
-    a->set = setup_.set_points[i];
+    a->set = a->from = setup_.set_points[i];
     a->settings = options_.map;
     a->settings.serial = setup_.ids[i];
     a->settings.whrtg_sf = fit_whrtg_sf(setup_.capacity_wh[i]);
@@ -256,41 +258,56 @@ bool PlantServer::all_acknowledged() const {
                      [&](const auto& a) { return a->ack >= step_; });
 }
 
-// Classical RK4 on dx/dt = f(x, u) with u held over [t, t + dt].
+// One period [t_k, t_k + h]. The set points go from u_from (where the last period left them)
+// to u_to (the last ones written): linearly over the period when options_.ramp (the agent-level
+// simulator's zero-order hold on the rates, sp(t) = sp_k + r_k (t - t_k)), at once otherwise.
+// The load offsets d(t) add on top; the integration is split at every load step. Classical RK4
+// on dx/dt = f(x, u(t) + d): for the abstract plant f does not depend on x and is linear in t
+// within a segment, so RK4 is exact there.
 void PlantServer::advance(double h) {
-  const std::vector<SetPoints> u0 = effective_set_points();
-  const double t_end = static_cast<double>(steps_ + 1) * h;
+  const std::size_t n = agents_.size();
+  const double t_k = time_;
+  const double t_end = output_grid_time(static_cast<long>(steps_ + 1), h);
   const double tol = 1e-9 * h;
   const std::size_t m = x_.size();
   std::vector<double> k1(m), k2(m), k3(m), k4(m), tmp(m);
-  const auto rk4 = [&](double dt, const std::vector<SetPoints>& u) {
+  std::vector<SetPoints> u(n);
+  const auto inputs = [&](double t) -> const std::vector<SetPoints>& {
+    const double w = options_.ramp ? std::clamp((t - t_k) / h, 0.0, 1.0) : 1.0;
+    for (std::size_t i = 0; i < n; ++i) {
+      const Agent& a = *agents_[i];
+      u[i] = {a.from.vn + w * (a.set.vn - a.from.vn), a.from.q + w * (a.set.q - a.from.q) + a.dQ,
+              a.from.p + w * (a.set.p - a.from.p) + a.dP};
+    }
+    return u;
+  };
+  const auto rk4 = [&](double t0, double dt) {
     if (!(dt > 0.0) || m == 0) return;
-    setup_.plant->derivative(x_, u, k1);
+    setup_.plant->derivative(x_, inputs(t0), k1);
     for (std::size_t j = 0; j < m; ++j) tmp[j] = x_[j] + 0.5 * dt * k1[j];
-    setup_.plant->derivative(tmp, u, k2);
+    setup_.plant->derivative(tmp, inputs(t0 + 0.5 * dt), k2);
     for (std::size_t j = 0; j < m; ++j) tmp[j] = x_[j] + 0.5 * dt * k2[j];
-    setup_.plant->derivative(tmp, u, k3);
+    setup_.plant->derivative(tmp, inputs(t0 + 0.5 * dt), k3);
     for (std::size_t j = 0; j < m; ++j) tmp[j] = x_[j] + dt * k3[j];
-    setup_.plant->derivative(tmp, u, k4);
+    setup_.plant->derivative(tmp, inputs(t0 + dt), k4);
     for (std::size_t j = 0; j < m; ++j)
       x_[j] += dt / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j]);
   };
-  double t = time_;
-  std::vector<SetPoints> u = u0;
-  // Split at every load step in (t, t_end]; an event at t_end is applied before publishing, so
-  // the step at t_end shows the state after it (as the simulator's output rows do).
+  double t = t_k;
+  // An event at t_end is applied before publishing, so the step at t_end shows the state after
+  // it (as the simulator's output rows do).
   while (next_load_ < setup_.loads.size() && setup_.loads[next_load_].time <= t_end + tol) {
     const double te = std::max(t, setup_.loads[next_load_].time);
-    rk4(te - t, u);
+    rk4(t, te - t);
     t = te;
     while (next_load_ < setup_.loads.size() && setup_.loads[next_load_].time <= t + tol) {
       const LoadStep& l = setup_.loads[next_load_++];
       agents_[l.agent]->dP += l.dP;
       agents_[l.agent]->dQ += l.dQ;
     }
-    u = effective_set_points();
   }
-  rk4(t_end - t, u);
+  rk4(t, t_end - t);
+  for (auto& a : agents_) a->from = a->set;
   ++steps_;
   time_ = t_end;
 }

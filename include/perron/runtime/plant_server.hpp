@@ -4,15 +4,16 @@
 //
 // The plant is any FleetPlant (plant.hpp): the abstract plant (AbstractFleetPlant,
 // closed_loop.hpp) today, the network plant when it exists; the server only calls measure() and
-// derivative(). Between two published steps the set points are held (zero-order hold, as a real
-// inverter holds its last command), and the plant's own state x (the SoC block for the abstract
-// plant) is integrated by classical Runge-Kutta 4 over the period:
-//     dx/dt = f(x, u + d),   y = h(x, u + d),
-// u the agents' written set points, d the load offsets: a load step (dP, dQ) at time t_e is
+// derivative(). Over a period the device moves from its last set points to the newly written
+// ones, by a linear ramp (default; the agent-level simulator's zero-order hold on the rates) or
+// at once (ramp = false), and the plant's own state x (the SoC block for the abstract plant) is
+// integrated by classical Runge-Kutta 4:
+//     dx/dt = f(x, u(t) + d),   y = h(x, u + d),
+// u the agents' set points, d the load offsets: a load step (dP, dQ) at time t_e is
 // picked up by the primary droop at once (plant.hpp, AbstractPlant::pick_up_load), so from t_e
 // on the device delivers Q = Q_set + dQ and P = P_set + dP, and V = Vn - KQ Q drops by KQ dQ. The
-// integration is split at t_e. For the abstract plant, dE/dt = -KP P / T is constant over a
-// period, so RK4 is exact: E(t + h) = E(t) - h KP P / T.
+// integration is split at t_e. For the abstract plant, dE/dt = -KP P(t) / T is linear in t over
+// a period, so RK4 is exact: E(t + h) = E(t) - h KP (P_k + P_{k+1}) / (2 T) with the ramp.
 //
 //   real time:  one period of plant time per period of wall time (steady clock); Step = 0.
 //   lock-step:  the plant publishes step k (k = 1 at t = 0) and advances one period only when
@@ -51,6 +52,10 @@ struct PlantServerOptions {
   int port_base = 15020;
   double period = 0.01;  // s, the plant's step h
   bool lock_step = false;
+  // How the device follows a new set point: a linear ramp over one period from where it stood
+  // (true: sp(t) = sp_k + (t - t_k) (sp_{k+1} - sp_k) / h, the agent-level simulator's
+  // zero-order hold on the rates, an inverter ramping at |dsp| / h) or a step (false).
+  bool ramp = true;
   double duration = 10.0;  // s of plant time; the plant stops by itself once it has reached it
   // Lock-step: wall seconds a step may wait for its acknowledgements before the plant gives up
   // (stops, outcome.failure names the agents it waited for).

@@ -17,6 +17,7 @@
 #include <sstream>
 #include <thread>
 
+#include "perron/closed_loop.hpp"
 #include "perron/error.hpp"
 #include "perron/runtime/modbus_device.hpp"
 
@@ -213,6 +214,70 @@ TEST(PlantServerLockStep, RampOrStepOfTheSetPointsIsIntegratedExactly) {
       EXPECT_NEAR(rows[k][9], next, 1e-12);  // P[B1] delivered at t_k: the command reached
     }
   }
+}
+
+// The paper's law run over Modbus in lock-step against the same sampled system with the plant
+// integrated in-process in doubles (the oracle: E_{k+1} = E_k - (KP / T) h (P_k + P_{k+1}) / 2,
+// Q, P, Vn = the commands). Every agent reads its device, the rates come from the law on the
+// fleet state rebuilt from the readings (Vn = V + KQ Q, the droop inverted), the set points move
+// by h r. The two runs differ only by the registers' resolution (1e-4 pu in W, var and SoC).
+TEST(PlantServerLockStep, ClosedLoopOverModbusMatchesTheDirectlyIntegratedPlant) {
+  const Scenario sc = parse_scenario(paper_case_toml(), "paper_case.toml");
+  const ClosedLoopModel model = scenario_model(sc);
+  ScenarioPlant fleet(sc, ss::MapSettings{});
+  const std::size_t n = 4;
+  const double h = 0.01;
+  const int steps = 150;
+  PlantServer server(fleet.setup(), lock_step_options(h * steps));
+  server.start();
+  std::vector<std::unique_ptr<ModbusDevice>> devices;
+  for (std::size_t i = 0; i < n; ++i)
+    devices.push_back(std::make_unique<ModbusDevice>(device_at(server.ports()[i])));
+  const std::vector<double> refs = model_references(model);
+  std::vector<double> x(4 * n), dx(4 * n), work(rhs_workspace_size(model));
+  // The oracle's state, from the same initial condition.
+  std::vector<double> xo = initial_state(sc, model), dxo(4 * n);
+  std::vector<SetPoints> sp(n);
+  for (std::size_t i = 0; i < n; ++i) sp[i] = *devices[i]->read_set_points();
+  double worst = 0.0;
+  for (int k = 1; k <= steps; ++k) {
+    const StateView v(x, n);
+    std::vector<std::uint64_t> step(n);
+    for (std::size_t i = 0; i < n; ++i) {
+      const DeviceReading r = devices[i]->read();
+      step[i] = r.step;
+      const double kq = model.agents[i].droop_q;
+      v.set_agent(i, {AbstractPlant::voltage_setpoint(kq, r.measurement.v, r.measurement.q),
+                      r.measurement.q, r.measurement.soc, r.measurement.p});
+    }
+    for (std::size_t i = 0; i < 4 * n; ++i) worst = std::max(worst, std::abs(x[i] - xo[i]));
+    closed_loop_rhs(model, refs, x, dx, work);
+    closed_loop_rhs(model, refs, xo, dxo, work);
+    const ConstStateView d(dx, n);
+    const StateView o(xo, n);
+    const ConstStateView dd(dxo, n);
+    for (std::size_t i = 0; i < n; ++i) {
+      sp[i] = {sp[i].vn + h * d.vn()[i], sp[i].q + h * d.q()[i], sp[i].p + h * d.p()[i]};
+      devices[i]->write(sp[i], step[i]);
+      const double p_next = o.p()[i] + h * dd.p()[i];
+      o.e()[i] -=
+          model.agents[i].inv_capacity / model.gains.time_scale * h * 0.5 * (o.p()[i] + p_next);
+      o.vn()[i] += h * dd.vn()[i];
+      o.q()[i] += h * dd.q()[i];
+      o.p()[i] = p_next;
+    }
+  }
+  devices.clear();
+  ASSERT_TRUE(server.wait_for(3.0));
+  EXPECT_TRUE(server.wait().completed);
+  // Quantisation (<= 0.5e-4 per reading) feeds back through the law for 150 steps; the states
+  // themselves move by O(0.1) over the run, so agreement to 5e-4 is not a coincidence
+  // (measured: 1.2e-4).
+  EXPECT_LT(worst, 5e-4);
+  RecordProperty("max_state_difference", format_number(worst));
+  const auto rows = rows_of(server.log_csv());
+  const ConstStateView first(initial_state(sc, model), n);
+  EXPECT_GT(std::abs(rows.back()[13] - first.e()[0]), 1e-3);  // E[B1] did move
 }
 
 TEST(PlantServer, StopsByItselfAtItsDurationInRealTime) {

@@ -10,13 +10,18 @@
 #include <modbus/modbus.h>
 #include <netinet/in.h>
 #include <sys/socket.h>
+#include <sys/wait.h>
 #include <unistd.h>
 
 #include <chrono>
 #include <cmath>
+#include <csignal>
+#include <cstdio>
+#include <filesystem>
 #include <sstream>
 #include <thread>
 
+#include "perron/atomic_file.hpp"
 #include "perron/closed_loop.hpp"
 #include "perron/error.hpp"
 #include "perron/runtime/modbus_device.hpp"
@@ -388,6 +393,132 @@ TEST(PlantServer, AnswersMalformedRequestsWithExceptions) {
   const PlantOutcome out = server.wait();
   EXPECT_GE(out.exceptions, 9u);
 }
+
+#ifdef PERRON_CLI
+// `perron plant` as a process: it prints its ports, serves lock-step devices, and stops on
+// SIGTERM within bounded time, writing its log; with a short --duration it stops by itself.
+class PlantCli : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    dir_ = std::filesystem::temp_directory_path() /
+           ("perron-plantcli-" + std::to_string(::getpid()) + "-" +
+            ::testing::UnitTest::GetInstance()->current_test_info()->name());
+    std::filesystem::create_directories(dir_);
+  }
+  void TearDown() override {
+    if (pid_ > 0) {  // never leave a process behind
+      ::kill(pid_, SIGKILL);
+      ::waitpid(pid_, nullptr, 0);
+    }
+    std::filesystem::remove_all(dir_);
+  }
+  // Starts the CLI with stdout to a pipe; returns its first line (the "listening" JSON).
+  std::string start(const std::vector<std::string>& args) {
+    int fds[2];
+    EXPECT_EQ(::pipe(fds), 0);
+    pid_ = ::fork();
+    if (pid_ == 0) {
+      ::dup2(fds[1], 1);
+      ::close(fds[0]);
+      std::vector<char*> argv{const_cast<char*>(PERRON_CLI)};
+      for (const auto& a : args) argv.push_back(const_cast<char*>(a.c_str()));
+      argv.push_back(nullptr);
+      ::execv(PERRON_CLI, argv.data());
+      ::_exit(127);
+    }
+    ::close(fds[1]);
+    out_ = ::fdopen(fds[0], "r");
+    return next_line();
+  }
+  std::string next_line() {
+    char buf[4096];
+    return std::fgets(buf, sizeof buf, out_) ? std::string(buf) : std::string();
+  }
+  // Waits (bounded) for the process to end; its exit code, or -1 if it had to be killed.
+  int finish(double seconds) {
+    const auto end = Clock::now() + std::chrono::milliseconds(static_cast<int>(seconds * 1000));
+    int status = 0;
+    while (Clock::now() < end) {
+      if (::waitpid(pid_, &status, WNOHANG) == pid_) {
+        pid_ = -1;
+        return WIFEXITED(status) ? WEXITSTATUS(status) : -1;
+      }
+      std::this_thread::sleep_for(std::chrono::milliseconds(10));
+    }
+    return -1;
+  }
+  // A base port whose next `count` ports were free a moment ago.
+  static int free_port_base(int count) {
+    for (int attempt = 0; attempt < 20; ++attempt) {
+      const int fd = ::socket(AF_INET, SOCK_STREAM, 0);
+      sockaddr_in addr{};
+      addr.sin_family = AF_INET;
+      addr.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+      socklen_t len = sizeof addr;
+      ::bind(fd, reinterpret_cast<sockaddr*>(&addr), sizeof addr);
+      ::getsockname(fd, reinterpret_cast<sockaddr*>(&addr), &len);
+      ::close(fd);
+      const int base = ntohs(addr.sin_port);
+      if (base + count > 65535) continue;
+      bool free = true;
+      for (int k = 0; k < count && free; ++k) {
+        const int probe = ::socket(AF_INET, SOCK_STREAM, 0);
+        sockaddr_in a{};
+        a.sin_family = AF_INET;
+        a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+        a.sin_port = htons(static_cast<std::uint16_t>(base + k));
+        free = ::bind(probe, reinterpret_cast<sockaddr*>(&a), sizeof a) == 0;
+        ::close(probe);
+      }
+      if (free) return base;
+    }
+    return 0;
+  }
+  std::filesystem::path dir_;
+  pid_t pid_ = -1;
+  FILE* out_ = nullptr;
+};
+
+TEST_F(PlantCli, ServesLockStepAndStopsOnSigterm) {
+  const int base = free_port_base(4);
+  ASSERT_GT(base, 0);
+  const std::string log = (dir_ / "plant.csv").string();
+  const std::string first =
+      start({"plant", std::string(PERRON_SOURCE_DIR) + "/examples/paper_case.toml", "--lock-step",
+             "--duration", "30", "--port-base", std::to_string(base), "--log", log});
+  ASSERT_NE(first.find("\"listening\":[" + std::to_string(base) + ","), std::string::npos) << first;
+  {
+    std::vector<std::unique_ptr<ModbusDevice>> d;
+    for (int i = 0; i < 4; ++i) d.push_back(std::make_unique<ModbusDevice>(device_at(base + i)));
+    for (std::uint64_t k = 1; k <= 3; ++k)
+      for (auto& dev : d) {
+        const auto r = dev->read();
+        ASSERT_EQ(r.step, k);
+        dev->write(*dev->read_set_points(), k);
+      }
+    EXPECT_EQ(d[0]->read().step, 4u);
+  }
+  ASSERT_EQ(::kill(pid_, SIGTERM), 0);
+  EXPECT_EQ(finish(5.0), 0);
+  const std::string last = next_line();
+  EXPECT_NE(last.find("\"stopped_by_signal\":true"), std::string::npos) << last;
+  EXPECT_NE(last.find("\"steps\":3"), std::string::npos) << last;
+  const auto rows = rows_of(perron::read_file(log));
+  ASSERT_EQ(rows.size(), 4u);  // t = 0, h, 2h, 3h
+  EXPECT_EQ(rows.back()[0], 0.03);
+  std::fclose(out_);
+}
+
+TEST_F(PlantCli, StopsByItselfAtItsDuration) {
+  const int base = free_port_base(4);
+  ASSERT_GT(base, 0);
+  start({"plant", std::string(PERRON_SOURCE_DIR) + "/examples/paper_case.toml", "--duration", "0.1",
+         "--port-base", std::to_string(base), "--log", (dir_ / "p.csv").string()});
+  EXPECT_EQ(finish(5.0), 0);
+  EXPECT_NE(next_line().find("\"completed\":true"), std::string::npos);
+  std::fclose(out_);
+}
+#endif
 
 TEST(PlantServerOptions, ValidateNamesTheConstraint) {
   PlantServerOptions o;

@@ -139,6 +139,34 @@ TEST(PlantServerLockStep, AdvancesExactlyAfterEveryAcknowledgement) {
   EXPECT_TRUE(server.wait_for(2.0));
 }
 
+// An agent whose process dies (its connection closes) is not waited for; when it comes back
+// it is waited for again, and it continues from the set points its device held.
+TEST(PlantServerLockStep, AgentThatLeftIsNotWaitedForUntilItReturns) {
+  const Scenario sc = parse_scenario(kTwoAgents, "two.toml");
+  ScenarioPlant fleet(sc, ss::MapSettings{});
+  PlantServer server(fleet.setup(), lock_step_options());
+  server.start();
+  ModbusDevice b1(device_at(server.ports()[0]));
+  auto b2 = std::make_unique<ModbusDevice>(device_at(server.ports()[1]));
+  for (auto* d : {&b1, b2.get()}) d->write(*d->read_set_points(), d->read().step);
+  ASSERT_TRUE(eventually([&] { return server.step() == 2; }));
+  b2->write({1.01, 0.11, 0.06}, 2);  // B2's last command, then it dies before reading step 3
+  b2.reset();
+  b1.write(*b1.read_set_points(), b1.read().step);
+  EXPECT_TRUE(eventually([&] { return server.step() == 3; }));  // without B2
+  b1.write(*b1.read_set_points(), b1.read().step);
+  EXPECT_TRUE(eventually([&] { return server.step() == 4; }));
+  b2 = std::make_unique<ModbusDevice>(device_at(server.ports()[1]));  // B2 restarts
+  const auto held = b2->read_set_points();
+  EXPECT_NEAR(held->p, 0.06, 1e-9);
+  EXPECT_EQ(b2->read().step, 4u);
+  b1.write(*b1.read_set_points(), b1.read().step);
+  std::this_thread::sleep_for(std::chrono::milliseconds(30));
+  EXPECT_EQ(server.step(), 4u);  // waits for the returned B2 again
+  b2->write(*held, 4);
+  EXPECT_TRUE(eventually([&] { return server.step() == 5; }));
+}
+
 // The ODE oracle: agents hold their initial set points, so for the abstract plant
 //   E_i(t) = E_i(0) - KP_i (P_i t + dP_i (t - te)^+) / T,   V = Vn - KQ (Q + dQ (t >= te)).
 TEST(PlantServerLockStep, IntegratesTheAbstractPlantExactly) {

@@ -99,7 +99,8 @@ void ModbusDevice::disconnect() {
 
 void ModbusDevice::connect(Clock::time_point deadline) {
   disconnect();
-  ctx_ = modbus_new_tcp(options_.host.c_str(), options_.port);
+  // The protocol-independent constructor: host names and IPv6 addresses ("::1") as well.
+  ctx_ = modbus_new_tcp_pi(options_.host.c_str(), std::to_string(options_.port).c_str());
   if (!ctx_)
     throw RunFailure(where() + ": cannot create a libmodbus context: " + modbus_strerror(errno));
   modbus_set_slave(ctx_, options_.unit_id);

@@ -97,6 +97,8 @@ struct PlantServer::Agent {
   SetPoints from;           // where the set points stood at the start of the current period
   double dP = 0.0, dQ = 0.0;  // load offsets picked up by the primary droop
   std::uint64_t ack = 0;
+  int connections = 0;          // open client connections (under mu_)
+  bool ever_connected = false;  // (under mu_)
 
   std::span<std::uint16_t> registers() const { return {mapping->tab_registers, ss::kMapSize}; }
   ~Agent() {
@@ -253,9 +255,28 @@ std::vector<SetPoints> PlantServer::effective_set_points() const {
   return u;
 }
 
+// Lock-step over the agents present: an agent that has connected once and has no connection
+// now (its process died) is not waited for, its device holds its last set points (as an
+// inverter does); when it reconnects it is waited for again. Before its first connection an
+// agent is waited for, so that the run starts with the whole fleet; with no agent connected the
+// plant waits.
 bool PlantServer::all_acknowledged() const {
-  return std::all_of(agents_.begin(), agents_.end(),
-                     [&](const auto& a) { return a->ack >= step_; });
+  bool acknowledged = true, excused = true, present = false;
+  for (const auto& a : agents_) {
+    acknowledged = acknowledged && a->ack >= step_;
+    excused = excused && (a->ack >= step_ || (a->ever_connected && a->connections == 0));
+    present = present || a->connections > 0;
+  }
+  // With every agent gone there is nobody to step for: wait (bounded by lock_step_timeout).
+  return acknowledged || (excused && present);
+}
+
+void PlantServer::connections_changed(std::size_t i, int delta) {
+  std::lock_guard lock(mu_);
+  Agent& a = *agents_[i];
+  a.connections += delta;
+  if (delta > 0) a.ever_connected = true;
+  cv_.notify_all();
 }
 
 // One period [t_k, t_k + h]. The set points go from u_from (where the last period left them)
@@ -424,8 +445,10 @@ void PlantServer::serve(std::size_t i) {
       if (fd >= 0) {
         if (static_cast<int>(a.clients.size()) >= options_.max_connections || fd >= FD_SETSIZE)
           ::close(fd);
-        else
+        else {
           a.clients.push_back(fd);
+          connections_changed(i, +1);
+        }
       }
     }
     for (auto it = a.clients.begin(); it != a.clients.end();) {
@@ -439,6 +462,7 @@ void PlantServer::serve(std::size_t i) {
       if (rc == -1) {  // closed by the peer, or a request libmodbus could not frame
         ::close(*it);
         it = a.clients.erase(it);
+        connections_changed(i, -1);
       } else {
         ++it;
       }

@@ -19,6 +19,9 @@
 //   lock-step:  the plant publishes step k (k = 1 at t = 0) and advances one period only when
 //               every agent has acknowledged k (StepAck >= k, written after its set points);
 //               then publishes k + 1 at t = k h. Reproducible: the run does not depend on timing.
+//               An agent whose connection has gone (its process died) is not waited for until
+//               it reconnects; its device holds its last set points. Every agent is waited for
+//               until its first connection, and with none connected the plant waits.
 //
 // Threads: one per BESS server (a select loop over the listening socket and up to
 // max_connections clients, 50 ms ticks), one for the plant. Every request is answered under
@@ -131,6 +134,7 @@ class PlantServer {
   void record();           // under lock
   void handle(std::size_t i, void* ctx, const std::uint8_t* query, int length);
   void thread_done();
+  void connections_changed(std::size_t i, int delta);
   std::vector<SetPoints> effective_set_points() const;
   bool all_acknowledged() const;
 

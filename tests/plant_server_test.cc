@@ -18,6 +18,7 @@
 #include <csignal>
 #include <cstdio>
 #include <filesystem>
+#include <random>
 #include <sstream>
 #include <thread>
 
@@ -547,6 +548,100 @@ TEST_F(PlantCli, StopsByItselfAtItsDuration) {
   std::fclose(out_);
 }
 #endif
+
+// Seeded random requests (any function code, address, count and payload, byte counts right or
+// wrong): the server answers or drops the client, never dies, and no request changes a
+// register outside the four writable points.
+TEST(PlantServer, RandomRequestsNeverChangeReadOnlyRegisters) {
+  const Scenario sc = parse_scenario(kTwoAgents, "two.toml");
+  ScenarioPlant fleet(sc, ss::MapSettings{});
+  PlantServerOptions o = lock_step_options();
+  o.lock_step_timeout = 120.0;  // B2 never acknowledges: no steps, and no stall verdict here
+  PlantServer server(fleet.setup(), o);
+  server.start();
+  const int port = server.ports()[0];
+  const auto snapshot = [&] {
+    modbus_t* c = modbus_new_tcp("127.0.0.1", port);
+    EXPECT_EQ(modbus_connect(c), 0);
+    std::vector<std::uint16_t> map(ss::kMapSize);
+    for (int at = 0; at < ss::kMapSize; at += 100) {
+      const int count = std::min(100, ss::kMapSize - at);
+      EXPECT_EQ(modbus_read_registers(c, ss::kBaseAddress + at, count, map.data() + at), count);
+    }
+    modbus_close(c);
+    modbus_free(c);
+    return map;
+  };
+  const auto before = snapshot();
+  std::mt19937 rng(20261215);
+  const auto pick = [&](int lo, int hi) { return std::uniform_int_distribution<int>(lo, hi)(rng); };
+  modbus_t* ctx = nullptr;
+  int answered = 0, dropped = 0;
+  for (int r = 0; r < 200; ++r) {
+    if (!ctx) {
+      ctx = modbus_new_tcp("127.0.0.1", port);
+      modbus_set_response_timeout(ctx, 0, 50000);
+      ASSERT_EQ(modbus_connect(ctx), 0)
+          << modbus_strerror(errno) << " after " << r << " requests, " << dropped << " dropped";
+    }
+    const int codes[] = {1, 2, 3, 4, 5, 6, 15, 16, 22, 23, 7, 8, 17, 43, pick(0, 255)};
+    const int fc = codes[pick(0, 14)];
+    const int address = pick(0, 3) == 0 ? pick(0, 65535) : pick(39990, 40400);
+    const int count = pick(0, 130);
+    std::vector<std::uint8_t> req = {0x01,
+                                     static_cast<std::uint8_t>(fc),
+                                     static_cast<std::uint8_t>(address >> 8),
+                                     static_cast<std::uint8_t>(address & 0xFF),
+                                     static_cast<std::uint8_t>(count >> 8),
+                                     static_cast<std::uint8_t>(count & 0xFF)};
+    if (fc == 15 || fc == 16 || fc == 23) {
+      if (fc == 23) {  // write address, count after the read address, count
+        const int wa = pick(0, 1) ? pick(40240, 40370) : pick(0, 65535), wc = pick(0, 8);
+        for (int b : {wa >> 8, wa & 0xFF, wc >> 8, wc & 0xFF})
+          req.push_back(static_cast<std::uint8_t>(b));
+        req.push_back(static_cast<std::uint8_t>(pick(0, 1) ? 2 * wc : pick(0, 255)));
+        for (int k = 0; k < 2 * wc; ++k) req.push_back(static_cast<std::uint8_t>(pick(0, 255)));
+      } else {
+        const int bytes = pick(0, 1) ? 2 * std::min(count, 20) : pick(0, 40);
+        req.push_back(static_cast<std::uint8_t>(pick(0, 1) ? 2 * count : bytes));
+        for (int k = 0; k < bytes; ++k) req.push_back(static_cast<std::uint8_t>(pick(0, 255)));
+      }
+    } else if (fc == 22) {
+      for (int k = 0; k < 2; ++k) req.push_back(static_cast<std::uint8_t>(pick(0, 255)));
+    }
+    std::uint8_t rsp[MODBUS_TCP_MAX_ADU_LENGTH];
+    if (modbus_send_raw_request(ctx, req.data(), static_cast<int>(req.size())) > 0 &&
+        modbus_receive_confirmation(ctx, rsp) > 0) {
+      ++answered;
+    } else {  // dropped by the server (or a frame it is still waiting for): start afresh
+      ++dropped;
+      modbus_close(ctx);
+      modbus_free(ctx);
+      ctx = nullptr;
+    }
+  }
+  if (ctx) {
+    modbus_close(ctx);
+    modbus_free(ctx);
+  }
+  EXPECT_GT(answered, 100);  // most requests are framed: answered or refused
+  const auto after = snapshot();
+  const auto writable = [](int address) {
+    const int c = ss::kControlsAddress, l = ss::kLockstepAddress;
+    return (address >= c + ss::controls::kWSet && address < c + ss::controls::kWSet + 2) ||
+           (address >= c + ss::controls::kVarSet && address < c + ss::controls::kVarSet + 2) ||
+           (address >= l + ss::lockstep::kVnSet && address < l + ss::lockstep::kStepAck + 4);
+  };
+  for (int k = 0; k < ss::kMapSize; ++k)
+    if (!writable(ss::kBaseAddress + k))
+      EXPECT_EQ(after[k], before[k]) << "register " << ss::kBaseAddress + k;
+  // The device still works, with decodable set points.
+  ModbusDevice b1(device_at(port));
+  EXPECT_TRUE(b1.read_set_points().has_value());
+  EXPECT_EQ(server.step(), 1u);
+  RecordProperty("answered", answered);
+  RecordProperty("dropped", dropped);
+}
 
 TEST(PlantServerOptions, ValidateNamesTheConstraint) {
   PlantServerOptions o;

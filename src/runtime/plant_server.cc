@@ -175,6 +175,10 @@ void PlantServer::start() {
                                    options_.host, port, modbus_strerror(errno)));
     // A request's remaining bytes must follow its first within 0.1 s, else the client is dropped.
     modbus_set_byte_timeout(a.ctx, 0, 100000);
+    // libmodbus sleeps for the response timeout before it answers some malformed requests
+    // (an illegal count: it flushes what may follow); under the plant's lock that would stall
+    // every BESS, so keep it short.
+    modbus_set_response_timeout(a.ctx, 0, 5000);
     modbus_set_indication_timeout(a.ctx, 0, 100000);
     a.listen_fd = modbus_tcp_listen(a.ctx, options_.max_connections);
     if (a.listen_fd < 0)

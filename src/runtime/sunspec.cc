@@ -243,8 +243,8 @@ void encode_dynamic(const DeviceImage& image, const MapSettings& s, std::span<st
   encode_uint64(image.step, at<4>(m, la + lockstep::kStep));
   // Plant time in whole microseconds (t >= 0 always; rounding, not truncation, so that k * h
   // reads back as the nearest microsecond).
-  encode_uint64(static_cast<std::uint64_t>(std::llround(std::max(0.0, image.plant_time) * 1e6)),
-                at<4>(m, la + lockstep::kPlantTm));
+  const double us = std::min(std::max(0.0, image.plant_time) * 1e6, 9.0e18);  // < 2^63
+  encode_uint64(static_cast<std::uint64_t>(std::llround(us)), at<4>(m, la + lockstep::kPlantTm));
 }
 
 Layout discover(const RegisterReader& read) {

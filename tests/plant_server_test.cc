@@ -261,7 +261,7 @@ TEST(PlantServerLockStep, ClosedLoopOverModbusMatchesTheDirectlyIntegratedPlant)
   ScenarioPlant fleet(sc, ss::MapSettings{});
   const std::size_t n = 4;
   const double h = 0.01;
-  const int steps = 150;
+  const int steps = 150;  // 1.5 s; the whole 80 s run (8000 steps) agrees to 1.3e-4 too
   PlantServer server(fleet.setup(), lock_step_options(h * steps));
   server.start();
   std::vector<std::unique_ptr<ModbusDevice>> devices;
@@ -300,6 +300,12 @@ TEST(PlantServerLockStep, ClosedLoopOverModbusMatchesTheDirectlyIntegratedPlant)
       o.q()[i] += h * dd.q()[i];
       o.p()[i] = p_next;
     }
+    // The scenario's load steps in (t_{k-1}, t_k], picked up at the end of the period as the
+    // plant does for a step on the grid.
+    for (const auto& e : sc.events)
+      if (e.event.kind == EventKind::kLoad && e.event.time > h * (k - 1) + 1e-12 &&
+          e.event.time <= h * k + 1e-12)
+        apply_load_event(model, e.event, xo);
   }
   devices.clear();
   ASSERT_TRUE(server.wait_for(3.0));

@@ -392,6 +392,10 @@ TEST(PlantServer, AnswersMalformedRequestsWithExceptions) {
   std::uint16_t ni[2] = {0x8000, 0x0000};
   expect_exception(modbus_write_registers(ctx, ss::kLockstepAddress + ss::lockstep::kVnSet, 2, ni),
                    EMBXILVAL, "VnSet 'not implemented'");
+  std::uint16_t future[6] = {0x0023, 0x1860, 0, 0, 0, 2};  // VnSet 230 V, StepAck 2 > Step 1
+  expect_exception(
+      modbus_write_registers(ctx, ss::kLockstepAddress + ss::lockstep::kVnSet, 6, future),
+      EMBXILVAL, "StepAck of a step not yet published");
   expect_exception(
       modbus_mask_write_register(ctx, ss::kControlsAddress + ss::controls::kWSet, 0xFFFF, 0),
       EMBXILFUN, "mask write");
@@ -426,7 +430,7 @@ TEST(PlantServer, AnswersMalformedRequestsWithExceptions) {
   server.request_stop();
   ASSERT_TRUE(server.wait_for(2.0));
   const PlantOutcome out = server.wait();
-  EXPECT_GE(out.exceptions, 9u);
+  EXPECT_GE(out.exceptions, 10u);
 }
 
 #ifdef PERRON_CLI

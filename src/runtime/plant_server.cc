@@ -531,13 +531,15 @@ void PlantServer::handle(std::size_t i, void* vctx, const std::uint8_t* q, int l
     std::copy_n(at(ss::kControlsAddress + ss::controls::kVarSet), 2, raw.varset);
     std::copy_n(at(ss::kLockstepAddress + ss::lockstep::kVnSet), 2, raw.vnset);
     const auto sp = ss::decode_set_points(raw, a.scales);
-    if (!sp) return exception(MODBUS_EXCEPTION_ILLEGAL_DATA_VALUE);
-    if (modbus_reply(ctx, q, length, a.mapping) < 0) return;
-    a.set = *sp;
-    a.ack = ss::decode_uint64(
+    const std::uint64_t ack = ss::decode_uint64(
         std::span<const std::uint16_t>(next)
             .subspan(ss::kLockstepAddress + ss::lockstep::kStepAck - ss::kBaseAddress)
             .first<4>());
+    // A set point "not implemented", or an acknowledgement of a step not yet published.
+    if (!sp || ack > step_) return exception(MODBUS_EXCEPTION_ILLEGAL_DATA_VALUE);
+    if (modbus_reply(ctx, q, length, a.mapping) < 0) return;
+    a.set = *sp;
+    a.ack = ack;
     cv_.notify_all();
     return;
   }

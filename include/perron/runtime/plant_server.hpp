@@ -28,7 +28,8 @@
 // the plant's lock, so a reading never mixes two periods. Malformed requests get Modbus
 // exception responses (libmodbus: unknown function -> ILLEGAL_FUNCTION, outside the map ->
 // ILLEGAL_DATA_ADDRESS; here: a write to a read-only register -> ILLEGAL_DATA_ADDRESS, a
-// set point written as "not implemented" -> ILLEGAL_DATA_VALUE); a client that sends garbage is
+// set point written as "not implemented" or a StepAck above the published Step ->
+// ILLEGAL_DATA_VALUE); a client that sends garbage is
 // disconnected. stop() ends every thread within ~0.3 s.
 #include <atomic>
 #include <chrono>

@@ -29,8 +29,9 @@
 // exception responses (libmodbus: unknown function -> ILLEGAL_FUNCTION, outside the map ->
 // ILLEGAL_DATA_ADDRESS; here: a write to a read-only register -> ILLEGAL_DATA_ADDRESS, a
 // set point written as "not implemented" or a StepAck above the published Step ->
-// ILLEGAL_DATA_VALUE); a client that sends garbage is
-// disconnected. stop() ends every thread within ~0.3 s.
+// ILLEGAL_DATA_VALUE); a client that sends garbage is disconnected. request_stop() ends every
+// thread within ~0.2 s; once the plant has finished by itself the servers answer for `linger`
+// seconds more, or until their clients have gone.
 #include <atomic>
 #include <chrono>
 #include <condition_variable>

@@ -1,10 +1,11 @@
 #!/usr/bin/python3
 """Independent oracle for `perron powerflow`: a dense Newton power flow in numpy.
 
-usage: powerflow_oracle.py PERRON_BINARY [CASE.m]
-  without CASE.m: examples/network/case33bw.m (data in ohm and kW) and a seeded random meshed
+usage: powerflow_oracle.py PERRON_BINARY [CASE.m | SCENARIO.toml]
+  without a file: examples/network/case33bw.m (data in ohm and kW), a seeded random meshed
   case in p.u. (line charging, shunts at the slack and elsewhere, Vg = 1.03), written to a
-  temporary file.
+  temporary file, and the islanded droop equilibrium of every islanded example scenario
+  (examples/network/*.toml).
 
 Written from the equations, sharing nothing with the C++ code: its own reader of the MATPOWER
 matrices (regular expressions), the complex form of the power balance
@@ -12,7 +13,15 @@ matrices (regular expressions), the complex form of the power balance
 and the full dense Jacobian from the complex derivatives (V = Vm e^{j Va}, I = Y V)
     dS/dVa = j diag(V) conj(diag(I) - Y diag(V)),
     dS/dVm = diag(V) conj(Y diag(V / |V|)) + conj(diag(I)) diag(V / |V|),
-solved with numpy.linalg.solve. It then runs the CLI on the same file and asserts that every
+solved with numpy.linalg.solve. For an islanded scenario it reads the TOML itself (tomllib), converts SI to p.u. from the
+definitions (Z_base = V_base^2 / S_base, m_pu = m S_base / omega_0, n_pu = n S_base / V_base,
+an impedance load as the admittance 1 / z_pu in Y), adds one EMF node per inverter behind its
+coupling impedance, and solves, with scipy.optimize.root (MINPACK's hybrid method, no Jacobian
+given), the droop equilibrium at one frequency omega (p.u.):
+    S(V) + S_load(V) = 0 at every bus,
+    P_j = p_set,j + (1 - omega) / m_j,   E_j = v_set,j - n_j (Q_j - q_set,j),
+with the first inverter's angle as the reference.
+It then runs the CLI on the same file and asserts that every
 bus voltage agrees to 1e-8 p.u. (magnitude, and angle in radians), that the losses and the
 slack power agree, and, for case33bw, the published figures of Baran & Wu (1989): losses
 202.7 kW and the lowest voltage 0.9131 p.u. at bus 18, to the published precision.
@@ -163,17 +172,167 @@ def check(perron, case):
     print(f"powerflow oracle: {os.path.basename(case)} OK")
 
 
+def read_islanded_scenario(path):
+    """The network of a scenario file in p.u.: Y (lines, couplings, impedance loads), the
+    constant-power and ZIP loads, the inverters, and the SI bases of every bus."""
+    import tomllib
+
+    with open(path, "rb") as f:
+        sc = tomllib.load(f)
+    net = sc["network"]
+    assert net["mode"] == "islanded"
+    si = net["units"] == "si"
+    w0 = 2 * np.pi * net.get("frequency", 60.0)
+    loads = []  # (bus index, p, q, zip_p, zip_q)
+    lines = []  # (from, to, r, x) p.u.
+    if "case" in net:
+        case = os.path.join(os.path.dirname(path), net["case"])
+        base_mva, bus, branch, gen = read_case(case, net.get("case_units", "pu"))
+        ids = [str(int(b)) for b in bus[:, 0]]
+        s_base = base_mva * 1e6
+        v_base = bus[:, 9] * 1e3
+        index = {b: i for i, b in enumerate(ids)}
+        for br in branch:
+            lines.append((index[str(int(br[0]))], index[str(int(br[1]))], br[2], br[3]))
+        for i, row in enumerate(bus):
+            if row[2] or row[3]:
+                loads.append((i, row[2] / base_mva, row[3] / base_mva, (0, 0, 1), (0, 0, 1)))
+            assert row[4] == 0 and row[5] == 0, "shunts not handled by this oracle"
+    else:
+        ids = [b["id"] for b in sc["bus"]]
+        s_base = net["base_power"]
+        v_base = np.full(len(ids), net["base_voltage"])
+        index = {b: i for i, b in enumerate(ids)}
+        zb = v_base[0] ** 2 / s_base if si else 1.0
+        for ln in sc.get("line", []):
+            lines.append((index[ln["from"]], index[ln["to"]], ln["r"] / zb, ln["x"] / zb))
+    n_bus = len(ids)
+    zbase = v_base**2 / s_base if si else np.ones(n_bus)
+    sbase = s_base if si else 1.0
+    invs = sc.get("inverter", [])
+    n = n_bus + len(invs)
+    y = np.zeros((n, n), dtype=complex)
+
+    def branch(f, t, z):
+        yy = 1.0 / z
+        y[f, f] += yy
+        y[t, t] += yy
+        y[f, t] -= yy
+        y[t, f] -= yy
+
+    for f, t, r, x in lines:
+        branch(f, t, complex(r, x))
+    for ld in sc.get("load", []):
+        b = index[ld["bus"]]
+        if ld["model"] == "impedance":
+            y[b, b] += 1.0 / (complex(ld["r"], ld["x"]) / zbase[b])
+        else:
+            zp = tuple(ld.get("zip_p", (0, 0, 1)))
+            loads.append((b, ld["p"] / sbase, ld.get("q", 0.0) / sbase, zp,
+                          tuple(ld.get("zip_q", zp))))
+    inv = []
+    for j, v in enumerate(invs):
+        b = index[v["bus"]]
+        branch(n_bus + j, b, complex(v["r"], v["x"]) / zbase[b])
+        m, nq = v["droop_p"], v["droop_q"]
+        if si:
+            m, nq = m * s_base / w0, nq * s_base / v_base[b]
+        vb = v_base[b] if si else 1.0
+        inv.append(dict(agent=v["agent"], m=m, n=nq, p_set=v.get("p_set", 0.0) / sbase,
+                        q_set=v.get("q_set", 0.0) / sbase, v_set=v.get("v_set", vb) / vb))
+    return dict(ids=ids, y=y, loads=loads, inv=inv, n_bus=n_bus, s_base=s_base,
+                v_base=v_base, f0=net.get("frequency", 60.0))
+
+
+def droop_equilibrium(model):
+    from scipy.optimize import root
+
+    y, nb, inv = model["y"], model["n_bus"], model["inv"]
+    n = y.shape[0]
+
+    def unpack(x):
+        va = np.concatenate([x[:nb], [0.0], x[nb:n - 1]])  # first EMF angle = 0
+        vm = x[n - 1:2 * n - 1]
+        return va, vm, x[-1]
+
+    def residual(x):
+        va, vm, omega = unpack(x)
+        v = vm * np.exp(1j * va)
+        s = v * np.conj(y @ v)
+        for b, p, q, zp, zq in model["loads"]:
+            a = abs(v[b])
+            s[b] += p * (zp[0] * a * a + zp[1] * a + zp[2]) + 1j * q * (zq[0] * a * a + zq[1] * a + zq[2])
+        f = list(s.real[:nb]) + list(s.imag[:nb])
+        for j, d in enumerate(inv):
+            k = nb + j
+            f.append(s[k].real - d["p_set"] - (1 - omega) / d["m"])
+            f.append(vm[k] - d["v_set"] + d["n"] * (s[k].imag - d["q_set"]))
+        return np.array(f)
+
+    x0 = np.concatenate([np.zeros(n - 1), np.ones(n), [1.0]])
+    x0[n - 1 + nb:2 * n - 1] = [d["v_set"] for d in inv]
+    sol = root(residual, x0, method="hybr", options={"xtol": 1e-14, "maxfev": 100000})
+    res = np.max(np.abs(residual(sol.x)))
+    assert res < 1e-10, f"oracle did not converge: {sol.message}, |F| = {res}"
+    va, vm, omega = unpack(sol.x)
+    v = vm * np.exp(1j * va)
+    return v, v * np.conj(y @ v), omega
+
+
+def check_islanded(perron, path):
+    model = read_islanded_scenario(path)
+    v, s, omega = droop_equilibrium(model)
+    out = subprocess.run([perron, "powerflow", path, "--format", "json"], capture_output=True,
+                         text=True, check=True)
+    j = json.loads(out.stdout)
+    assert j["converged"] is True and j["mode"] == "islanded", j
+    nb = model["n_bus"]
+    assert [b["id"] for b in j["buses"]] == model["ids"]
+    vm = np.array([b["vm_pu"] for b in j["buses"]])
+    # perron's reference is the first inverter's EMF angle, as the oracle's.
+    va = np.deg2rad([b["va_deg"] for b in j["buses"]])
+    dv = np.max(np.abs(vm - np.abs(v[:nb])))
+    da = np.max(np.abs(np.angle(np.exp(1j * (va - np.angle(v[:nb]))))))
+    df = abs(j["frequency_hz"] - omega * model["f0"])
+    assert dv < 1e-8, f"voltage magnitudes differ by {dv}"
+    assert da < 1e-8, f"voltage angles differ by {da} rad"
+    assert df < 1e-8 * model["f0"], f"frequency differs by {df} Hz"
+    by_agent = {x["agent"]: x for x in j["inverters"]}
+    sb = model["s_base"]
+    for k, d in enumerate(model["inv"]):
+        got = by_agent[d["agent"]]
+        sk = s[nb + k]
+        assert abs(got["p"] - sk.real * sb) < 1e-8 * sb, (d["agent"], got["p"], sk.real * sb)
+        assert abs(got["q"] - sk.imag * sb) < 1e-8 * sb, (d["agent"], got["q"], sk.imag * sb)
+    print(f"islanded droop oracle: {os.path.basename(path)} OK (|dV| {dv:.1e} p.u., "
+          f"|dtheta| {da:.1e} rad, |df| {df:.1e} Hz, f = {j['frequency_hz']:.6f} Hz)")
+
+
 def main():
     perron = sys.argv[1]
     if len(sys.argv) > 2:
-        check(perron, sys.argv[2])
+        if sys.argv[2].endswith(".toml"):
+            check_islanded(perron, sys.argv[2])
+        else:
+            check(perron, sys.argv[2])
         return
     here = os.path.dirname(os.path.abspath(__file__))
-    check(perron, os.path.join(here, "..", "examples", "network", "case33bw.m"))
+    examples = os.path.join(here, "..", "examples", "network")
+    check(perron, os.path.join(examples, "case33bw.m"))
     with tempfile.TemporaryDirectory() as tmp:
         path = os.path.join(tmp, "mesh.m")
         random_meshed_case(path)
         check(perron, path)
+    import tomllib
+
+    islanded = 0
+    for name in sorted(os.listdir(examples)):
+        if name.endswith(".toml"):
+            with open(os.path.join(examples, name), "rb") as f:
+                if tomllib.load(f)["network"]["mode"] == "islanded":
+                    check_islanded(perron, os.path.join(examples, name))
+                    islanded += 1
+    assert islanded >= 3, islanded
 
 
 if __name__ == "__main__":

@@ -271,6 +271,7 @@ class NetworkSolver:
             self.lu = sp.linalg.splu((yu + sp.diags(self.a)).tocsc())
         self.v = np.full(self.nu, model.slack_v if model.slack >= 0 else 1.0 + 0j, complex)
         self.newton_iterations = 0
+        self.failures = 0
 
     def add_power_load(self, bus, dp, dq):
         u = int(np.flatnonzero(self.unknown == bus)[0])
@@ -282,31 +283,59 @@ class NetworkSolver:
         return (self.yu @ v + self.ys * self.mo.slack_v - self.inj @ e_emf + self.a * v
                 + self.b * v / vm + self.c * v / vm**2)
 
-    def solve(self, e_emf, tol=1e-12, max_iter=30):
+    def solve(self, e_emf, tol=1e-10, max_iter=40):
+        """Newton until the update is below tol (p.u.; quadratic convergence leaves an error of
+        order tol^2 after it): a residual test would stall at the
+        round-off of large admittances."""
         rhs = self.inj @ e_emf - self.ys * self.mo.slack_v
         if self.linear:
-            self.v = self.lu.solve(rhs.real.astype(complex) + 1j * rhs.imag)
+            self.v = self.lu.solve(rhs)
             return self.v
         v = self.v.copy()
+        for start in (v, np.ones(self.nu, complex)):
+            out = self._newton(start, e_emf, tol, max_iter)
+            if out is not None:
+                self.v = out
+                return out
+        # No solution from the warm or the flat start (a trial state of the integrator beyond
+        # voltage collapse): NaN makes solve_ivp's BDF reject the step and shrink it.
+        self.failures += 1
+        return np.full(self.nu, np.nan, complex)
+
+    def jacobian(self, v):
+        """d KCL / d(e, f) in real form [[dRe/de, dRe/df], [dIm/de, dIm/df]] at V."""
+        vm = np.abs(v)
+        e, ff = v.real, v.imag
+        # d/de and d/df of a V + b V/|V| + c V/|V|^2 (complex), per bus.
+        dde = self.a + self.b * (1 / vm - v * e / vm**3) + self.c * (1 / vm**2 - 2 * v * e / vm**4)
+        ddf = (1j * self.a + self.b * (1j / vm - v * ff / vm**3)
+               + self.c * (1j / vm**2 - 2 * v * ff / vm**4))
+        return (self.jac_lin + sp.bmat([[sp.diags(dde.real), sp.diags(ddf.real)],
+                                        [sp.diags(dde.imag), sp.diags(ddf.imag)]])).tocsc()
+
+    def sensitivity(self, de):
+        """dV (complex, unknown buses) for EMF changes dE (complex, n_inv x k): the KCL
+        linearised at the last solution, J dV = inj dE."""
+        rhs = self.inj @ de
+        nu = self.nu
+        if self.linear:
+            return self.lu.solve(rhs)
+        lu = sp.linalg.splu(self.jacobian(self.v))
+        x = lu.solve(np.vstack([rhs.real, rhs.imag]))
+        return x[:nu] + 1j * x[nu:]
+
+    def _newton(self, v, e_emf, tol, max_iter):
         nu = self.nu
         for _ in range(max_iter):
             f = self.residual(v, e_emf)
-            if np.max(np.abs(f)) < tol:
-                break
-            vm = np.abs(v)
-            e, ff = v.real, v.imag
-            # d/de and d/df of a V + b V/|V| + c V/|V|^2 (complex), per bus.
-            dde = self.a + self.b * (1 / vm - v * e / vm**3) + self.c * (1 / vm**2 - 2 * v * e / vm**4)
-            ddf = 1j * self.a + self.b * (1j / vm - v * ff / vm**3) + self.c * (1j / vm**2 - 2 * v * ff / vm**4)
-            jac = self.jac_lin + sp.bmat([[sp.diags(dde.real), sp.diags(ddf.real)],
-                                          [sp.diags(dde.imag), sp.diags(ddf.imag)]], format="csr")
-            dx = sp.linalg.spsolve(jac.tocsc(), -np.concatenate([f.real, f.imag]))
+            dx = sp.linalg.splu(self.jacobian(v)).solve(-np.concatenate([f.real, f.imag]))
             v = v + dx[:nu] + 1j * dx[nu:]
             self.newton_iterations += 1
-        else:
-            raise RuntimeError("network Newton did not converge")
-        self.v = v
-        return v
+            if not np.all(np.isfinite(dx)):
+                return None
+            if np.max(np.abs(dx)) < tol:
+                return v
+        return None
 
     def bus_voltages(self):
         nb = self.mo.y.shape[0]

@@ -88,6 +88,68 @@ class Plant:
             d[7] = g["kf"] * (1.0 - omega) / mo.m - g["kc"] * (mo.lap @ rho)
         return d.ravel()
 
+    def jac(self, t, x):
+        """The analytic Jacobian of rhs: the network enters through P, Q and |V_b| as functions
+        of the EMFs (delta, |E|), differentiated through the linearised KCL (one sparse LU,
+        2n solves); everything else is linear in the state."""
+        mo, n, g = self.mo, self.n, self.mo.gains
+        delta, pf, qf, soc, vn, qs, ps, rho = x.reshape(8, n)
+        em = vn - mo.n * (qf - qs)
+        s, vb, _ = self.powers(delta, em)
+        e = em * np.exp(1j * delta)
+        cur = mo.inv_y * (e - vb)
+        # Directions: column k < n is d/d delta_k (dE_k = j E_k), k >= n is d/d|E|_k.
+        de = np.zeros((n, 2 * n), complex)
+        de[np.arange(n), np.arange(n)] = 1j * e
+        de[np.arange(n), n + np.arange(n)] = e / em
+        dv_unknown = self.net.sensitivity(de)
+        dv_all = np.zeros((self.mo.y.shape[0], 2 * n), complex)
+        dv_all[self.net.unknown] = dv_unknown
+        dvb = dv_all[mo.inv_bus]
+        ds = de * np.conj(cur)[:, None] + e[:, None] * np.conj(mo.inv_y[:, None] * (de - dvb))
+        dp, dq = ds.real, ds.imag
+        dvm = (np.conj(vb)[:, None] * dvb).real / np.abs(vb)[:, None]
+        # Chain to the state: |E| = Vn - n (Qf - q_set).
+        def to_state(d):  # d: (n, 2n) in (delta, |E|) -> (n, 8n)
+            out = np.zeros((n, 8 * n))
+            out[:, 0:n] = d[:, :n]
+            out[:, 4 * n:5 * n] += d[:, n:]
+            out[:, 2 * n:3 * n] += d[:, n:] * (-mo.n)[None, :]
+            out[:, 5 * n:6 * n] += d[:, n:] * mo.n[None, :]
+            return out
+        jp, jq, jv = to_state(dp), to_state(dq), to_state(dvm)
+        J = np.zeros((8 * n, 8 * n))
+        blk = lambda r, c: (slice(r * n, (r + 1) * n), slice(c * n, (c + 1) * n))
+        eye = np.eye(n)
+        # omega = 1 - m (Pf - ps - rho): d omega / d(Pf, ps, rho) = (-m, m, m).
+        domega = np.zeros((n, 8 * n))
+        domega[:, n:2 * n] = -np.diag(mo.m)
+        domega[:, 6 * n:7 * n] = np.diag(mo.m)
+        domega[:, 7 * n:8 * n] = np.diag(mo.m)
+        dref = domega[0:1] if mo.islanded else np.zeros((1, 8 * n))
+        J[0:n] = self.w0 * (domega - dref)
+        J[n:2 * n] = mo.wc[:, None] * jp
+        J[blk(1, 1)] -= np.diag(mo.wc)
+        J[2 * n:3 * n] = mo.wc[:, None] * jq
+        J[blk(2, 2)] -= np.diag(mo.wc)
+        slope = np.where(s.real > 0, 1.0 / mo.eta, mo.eta)
+        J[3 * n:4 * n] = -((mo.s_base / 1000.0) * slope / (3600.0 * mo.cap_kwh))[:, None] * jp
+        if mo.secondary:
+            aq = mo.aq.toarray()
+            av = mo.av.toarray()
+            apm = mo.ap.toarray()
+            duq = np.zeros((n, 8 * n))
+            duq[:, 2 * n:3 * n] = g["kQ"] * (aq - eye)
+            duv = g["kV"] * ((av - eye - np.diag(mo.leader)) @ jv)
+            J[4 * n:5 * n] = duv + mo.kq[:, None] * duq
+            J[5 * n:6 * n] = duq
+            J[blk(6, 1)] = g["kP"] * (apm - eye)
+            J[blk(6, 3)] = g["kE"] * (apm - eye) @ np.diag(-1.0 / mo.kp)
+            J[6 * n:7 * n] += 0.0
+            J[7 * n:8 * n] = -g["kf"] * domega / mo.m[:, None]
+            J[blk(7, 7)] -= g["kc"] * mo.lap.toarray()
+        return J
+
     def initial_state(self):
         """Primary droop steady state at the set points: P_i = p_set + (1 - omega)/m_i,
         |E_i| = v_set - n_i (Q_i - q_set), delta_1 = 0 islanded (omega unknown), omega = 1
@@ -139,7 +201,8 @@ def simulate(mo, rtol, atol, duration):
             ei += 1
         t_eval = grid[(grid > t0 + 1e-12) & (grid <= t1 + 1e-12)]
         start = time.perf_counter()
-        sol = solve_ivp(plant.rhs, (t0, t1), x, method="BDF", rtol=rtol, atol=atol, t_eval=t_eval)
+        sol = solve_ivp(plant.rhs, (t0, t1), x, method="BDF", rtol=rtol, atol=atol, t_eval=t_eval,
+                        jac=plant.jac)
         elapsed += time.perf_counter() - start
         if not sol.success:
             raise SystemExit(f"solve_ivp failed at t = {sol.t[-1]}: {sol.message}")
@@ -194,6 +257,7 @@ def main():
         "agents": len(mo.ids), "buses": int(mo.y.shape[0]), "simulate_s": elapsed,
         "simulated_time_s": float(times[-1]), "rtol": rtol, "atol": atol,
         "rhs_evaluations": plant.nfev, "network_newton_iterations": plant.net.newton_iterations,
+        "network_solve_failures": plant.net.failures,
         "final_frequency_hz": final["f"].tolist(),
         "final_max_voltage_error": float(np.max(np.abs(final["v"] - mo.kappa * plant.vr))),
         "final_reactive_spread": float(kq_q.max() - kq_q.min()),

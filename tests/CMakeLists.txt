@@ -39,4 +39,8 @@ if(PERRON_TEST_PYTHON)
              ${CMAKE_CURRENT_SOURCE_DIR}/powerflow_oracle.py $<TARGET_FILE:perron_cli>)
     set_tests_properties(powerflow_oracle PROPERTIES TIMEOUT 120)
   endif()
+  # The over-determination of Problem 1 on a network and its remedies, asserted (issue 7).
+  add_test(NAME network_overdetermination COMMAND ${PERRON_TEST_PYTHON}
+           ${PROJECT_SOURCE_DIR}/bench/network_overdetermination.py --check)
+  set_tests_properties(network_overdetermination PROPERTIES TIMEOUT 120)
 endif()

@@ -119,6 +119,7 @@ class Network {
   double slack_va_deg() const { return spec_.slack_va_deg; }
   double base_mva() const { return spec_.base_mva; }
   double frequency_hz() const { return spec_.frequency_hz; }
+  bool frequency_dependent_reactance() const { return spec_.frequency_dependent_reactance; }
   const std::string& source() const { return spec_.source; }
   // Index of bus `id`, or -1.
   int find_bus(const std::string& id) const;

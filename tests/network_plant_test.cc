@@ -27,6 +27,11 @@ namespace {
 
 using cd = std::complex<double>;
 
+// Power balance in every sample holds to the solver's tolerance: the algebraic unknowns are
+// solved (and interpolated between steps) to about rtol, and KCL scales that by the
+// admittances (|y| ~ 1e2 p.u. for the couplings here). Bound: this many times rtol, p.u.
+constexpr double kBalanceTolerancePerRtol = 100.0;
+
 // Bidram et al.'s islanded 4-DER system (issue 7), in p.u. of 380 V and 10 kVA: lines
 // 0.23 + j0.318, 0.35 + j1.847, 0.23 + j0.318 ohm; couplings 0.03 ohm + 0.35 mH; impedance
 // loads 2.5 + j1 ohm at bus 1 and 3 + j2 ohm at bus 3; m = 9.4e-5, 12.5e-5 rad/s/W and
@@ -144,9 +149,7 @@ void expect_matches_power_flow(const NetworkSpec& spec, double duration, double 
     EXPECT_NEAR(std::abs(v), pf.buses[k].vm_pu, tol) << "bus " << k;
   }
   EXPECT_NEAR(s.losses_p, pf.losses_pu.p, tol);
-  // Power balance in every sample, to the solver's tolerance: the algebraic unknowns are
-  // solved (and interpolated between steps) to about rtol, and KCL scales that by |Y| ~ 1e2.
-  EXPECT_LE(r.power_balance_max_error_w / (net.base_mva() * 1e6), 1e-7);
+  EXPECT_LE(r.power_balance_max_error_w / (net.base_mva() * 1e6), kBalanceTolerancePerRtol * 1e-10);
   ASSERT_EQ(r.balance_error_w.size(), r.base.times.size());
 }
 
@@ -271,6 +274,175 @@ TEST(NetworkPlant, RandomMeshedPrimaryDroopSettlesOnThePowerFlow) {
     SCOPED_TRACE(trial);
     expect_matches_power_flow(random_network(8, 4, 3, trial % 2 == 1, rng), 10.0, 1e-8);
   }
+}
+
+}  // namespace
+}  // namespace perron::network
+
+namespace perron::network {
+namespace {
+
+// The controllers' equilibrium residuals at y, written out from their definitions
+// (docs/theory.md 9.4-9.5) with the model's weights: per agent the E knob's rate
+// u_V + (KQ + n) u_Q, the P/SoC loop's rate, the DAPI rate, and omega - 1.
+struct EquilibriumResiduals {
+  double knob = 0.0, power = 0.0, restoration = 0.0, frequency = 0.0, filters = 0.0;
+};
+EquilibriumResiduals equilibrium_residuals(const NetworkPlantEquations& eqs, const double* y) {
+  const ClosedLoopModel& model = eqs.model();
+  const Network& net = eqs.network();
+  const NetworkSample s = eqs.sample(y);
+  const int n = eqs.num_agents();
+  const auto at = [&](int i, InverterSlot slot) { return y[eqs.state_index(i, slot)]; };
+  const ControlGains& g = model.gains;
+  EquilibriumResiduals r;
+  for (int i = 0; i < n; ++i) {
+    const AgentParameters& a = model.agents[i];
+    const Inverter& inv = net.inverters()[eqs.inverter_of(i)];
+    const auto ed = [&](int j) {
+      return (g.soc_reference - at(j, kSoc)) / model.agents[j].inv_capacity;
+    };
+    double av = 0.0, aq = 0.0, ap = 0.0, ae = 0.0, rho = 0.0;
+    const auto nb = model.graph.in_neighbours(i);
+    for (std::size_t k = 0; k < nb.size(); ++k) {
+      const auto link = static_cast<std::size_t>(model.graph.row_offsets()[i]) + k;
+      const int j = static_cast<int>(nb[k]);
+      av += model.scaled_voltage[link] * s.agents[j].v;
+      aq += model.scaled_reactive[link] * at(j, kQf);
+      ap += model.scaled_power[link] * at(j, kPf);
+      ae += model.scaled_power[link] * ed(j);
+      rho += at(i, kRho) - at(j, kRho);
+    }
+    const double v = s.agents[i].v;
+    const double u_q = g.k_reactive * (aq - at(i, kQf));
+    const double u_v =
+        g.k_voltage * (av - v + a.pinning_gain * (a.kappa * eqs.references()[i] - v));
+    r.knob = std::max(r.knob, std::abs(u_v + (a.droop_q + inv.droop_q) * u_q));
+    r.power =
+        std::max(r.power, std::abs(g.k_power * (ap - at(i, kPf)) + g.k_energy * (ae - ed(i))));
+    r.restoration = std::max(r.restoration, std::abs(eqs.options().k_frequency *
+                                                         (1.0 - s.agents[i].omega) / inv.droop_p -
+                                                     eqs.options().k_frequency_consensus * rho));
+    r.frequency = std::max(r.frequency, std::abs(s.agents[i].omega - 1.0));
+    r.filters = std::max(
+        {r.filters, std::abs(s.agents[i].p - at(i, kPf)), std::abs(s.agents[i].q - at(i, kQf))});
+  }
+  return r;
+}
+
+// With secondary control on, on random small networks: the simulated equilibrium satisfies the
+// controllers' equilibrium equations and, at once, the network equations: the droop power
+// flow with the set points the controllers reached (v_set = Vn, q_set, p_set + rho) returns
+// the same powers, voltages and the nominal frequency.
+TEST(NetworkPlant, SecondaryEquilibriumSatisfiesControllersAndNetwork) {
+  std::mt19937_64 rng(4242);
+  for (int trial = 0; trial < 4; ++trial) {
+    SCOPED_TRACE(trial);
+    NetworkSpec spec = random_network(5, 2, 3, false, rng);
+    for (Inverter& v : spec.inverters) v.capacity_kwh = 1e9;  // SoC frozen: a true equilibrium
+    const Network net(spec);
+    const ClosedLoopModel model = ring_fleet(spec);
+    const NetworkPlantEquations eqs(net, model, {});
+    bool from_pf = false;
+    const std::vector<double> y0 = eqs.initial_state(std::vector<double>(3, 0.7), &from_pf);
+    ASSERT_TRUE(from_pf);
+    const NetworkSimulationResult r = simulate_network(eqs, y0, run_options(120.0, 1.0));
+    ASSERT_TRUE(r.base.completed) << r.base.failure;
+    const double* y = r.final_state.data();
+    const EquilibriumResiduals e = equilibrium_residuals(eqs, y);
+    EXPECT_LT(e.knob, 1e-7);
+    EXPECT_LT(e.power, 1e-7);
+    EXPECT_LT(e.restoration, 1e-7);
+    EXPECT_LT(e.frequency, 1e-8);
+    EXPECT_LT(e.filters, 1e-8);
+    // The network equations with the reached set points.
+    NetworkSpec at = spec;
+    for (int i = 0; i < eqs.num_agents(); ++i) {
+      Inverter& v = at.inverters[eqs.inverter_of(i)];
+      v.v_set = y[eqs.state_index(i, kVn)];
+      v.q_set = y[eqs.state_index(i, kQset)];
+      v.p_set = y[eqs.state_index(i, kPset)] + y[eqs.state_index(i, kRho)];
+    }
+    const PowerFlowResult pf = solve_power_flow(Network(at));
+    ASSERT_TRUE(pf.converged) << pf.reason;
+    const NetworkSample s = eqs.sample(y);
+    EXPECT_NEAR(pf.frequency_pu, 1.0, 1e-8);
+    for (int i = 0; i < eqs.num_agents(); ++i) {
+      const InverterOutput& o = pf.inverters[eqs.inverter_of(i)];
+      EXPECT_NEAR(s.agents[i].p, o.p_pu, 1e-8);
+      EXPECT_NEAR(s.agents[i].q, o.q_pu, 1e-8);
+      EXPECT_NEAR(s.agents[i].v, pf.buses[net.inverters()[eqs.inverter_of(i)].bus].vm_pu, 1e-8);
+    }
+    EXPECT_LE(r.power_balance_max_error_w / (net.base_mva() * 1e6),
+              kBalanceTolerancePerRtol * 1e-10);
+  }
+}
+
+}  // namespace
+}  // namespace perron::network
+
+namespace perron::network {
+namespace {
+
+// SoC balancing on kWh batteries: Bidram's system with its loads halved, 20, 30, 40, 50 kWh
+// batteries at SoC 0.9 .. 0.6 and KP_i = mean(C) / C_i, two hours. With secondary control the
+// SoC spread shrinks; with primary droop only (sharing by m_i, blind to SoC) it does not.
+// Energy is conserved (sum_i C_i dSoC_i = -sum_i P_i dt at efficiency 1) and power balance
+// and the restored frequency hold throughout.
+NetworkSimulationResult soc_run(bool secondary, const std::vector<double>& soc0) {
+  NetworkSpec spec = bidram_4der();
+  const double caps[4] = {20.0, 30.0, 40.0, 50.0};
+  for (int j = 0; j < 4; ++j) spec.inverters[j].capacity_kwh = caps[j];
+  for (Load& d : spec.loads) d.p *= 0.5, d.q *= 0.5;
+  const Network net(spec);
+  const ClosedLoopModel model = ring_fleet(spec);
+  NetworkPlantOptions po;
+  po.secondary = secondary;
+  const NetworkPlantEquations eqs(net, model, po);
+  bool from_pf = false;
+  const std::vector<double> y0 = eqs.initial_state(soc0, &from_pf);
+  EXPECT_TRUE(from_pf);
+  NetworkSimulationOptions o = run_options(7200.0, 10.0);
+  o.simulation.solver.rtol = 1e-8;
+  o.simulation.solver.atol = 1e-10;
+  return simulate_network(eqs, y0, o);
+}
+
+double spread(const std::vector<double>& v) {
+  return *std::max_element(v.begin(), v.end()) - *std::min_element(v.begin(), v.end());
+}
+
+TEST(NetworkPlant, SocBalancingConvergesOnKwhBatteries) {
+  const std::vector<double> soc0 = {0.9, 0.8, 0.7, 0.6};
+  const double caps[4] = {20.0, 30.0, 40.0, 50.0};
+  const NetworkSimulationResult on = soc_run(true, soc0), off = soc_run(false, soc0);
+  ASSERT_TRUE(on.base.completed) << on.base.failure;
+  ASSERT_TRUE(off.base.completed) << off.base.failure;
+  const double s_on = spread(on.base.soc.final_values), s_off = spread(off.base.soc.final_values);
+  RecordProperty("soc_spread_secondary", std::to_string(s_on));
+  RecordProperty("soc_spread_primary_only", std::to_string(s_off));
+  EXPECT_LT(s_on, 0.25 * spread(soc0));
+  EXPECT_GT(s_off, 0.8 * spread(soc0));
+  // Energy drawn from the cells against the delivered power (trapezoid rule on the samples of
+  // the filtered power, which equals the delivered power in steady state): within 1 %.
+  for (const NetworkSimulationResult* r : {&on, &off}) {
+    double drawn_kwh = 0.0;
+    for (int j = 0; j < 4; ++j) drawn_kwh += caps[j] * (soc0[j] - r->base.soc.final_values[j]);
+    const std::size_t n = r->base.recorded.size();
+    double delivered_kwh = 0.0;
+    for (std::size_t k = 1; k < r->base.times.size(); ++k) {
+      double p0 = 0.0, p1 = 0.0;
+      for (std::size_t j = 0; j < n; ++j) {
+        p0 += r->base.rows[k - 1][4 * n + j];  // P columns
+        p1 += r->base.rows[k][4 * n + j];
+      }
+      delivered_kwh += 0.5 * (p0 + p1) * (r->base.times[k] - r->base.times[k - 1]) * 10.0 / 3600.0;
+    }
+    EXPECT_NEAR(drawn_kwh, delivered_kwh, 0.01 * delivered_kwh);
+    EXPECT_LE(r->power_balance_max_error_w / 1e4, kBalanceTolerancePerRtol * 1e-8);
+  }
+  EXPECT_LT(on.frequency.final_max_deviation_hz, 1e-4);
+  EXPECT_GT(off.frequency.final_max_deviation_hz, 0.1);  // primary droop sits off nominal
 }
 
 }  // namespace

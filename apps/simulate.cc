@@ -17,6 +17,7 @@
 #include "cli.hpp"
 #include "perron/atomic_file.hpp"
 #include "perron/error.hpp"
+#include "perron/network/scenario_run.hpp"
 #include "perron/plotting.hpp"
 #include "perron/report.hpp"
 #include "perron/scenario.hpp"
@@ -106,7 +107,13 @@ int run_simulate(const SimulateArgs& args) {
   }
   ProgressBar progress(options.duration, !args.quiet);
   options.on_sample = [&progress](double t) { progress.update(t); };
-  const SimulationResult result = simulate(model, initial_state(scenario, model), options);
+  // [plant] model = "network": the same law on the AC network plant (network/scenario_run.hpp).
+  std::optional<network::NetworkSimulationResult> network_result;
+  if (scenario.plant == PlantModel::kNetwork)
+    network_result = network::run_network_scenario(scenario, model, options);
+  const SimulationResult result = network_result
+                                      ? network_result->base
+                                      : simulate(model, initial_state(scenario, model), options);
   progress.finish();
 
   // Outputs that cannot be written are a failure of the environment (RunFailure, exit 1). The
@@ -117,8 +124,12 @@ int run_simulate(const SimulateArgs& args) {
   fs::create_directories(out, ec);
   if (ec) throw RunFailure("cannot create output directory: " + ec.message(), out.string());
   {
-    const std::string timeseries = timeseries_csv(model, result);
-    const std::string summary = summary_json(scenario, model, result, stability);
+    const std::string timeseries = network_result
+                                       ? network::network_timeseries_csv(model, *network_result)
+                                       : timeseries_csv(model, result);
+    const std::string summary =
+        network_result ? network::network_summary_json(scenario, model, *network_result, stability)
+                       : summary_json(scenario, model, result, stability);
     const OutputFile pair[] = {{out / "timeseries.csv", timeseries},
                                {out / "summary.json", summary}};
     write_files_atomic(pair);

@@ -447,3 +447,50 @@ TEST(NetworkPlant, SocBalancingConvergesOnKwhBatteries) {
 
 }  // namespace
 }  // namespace perron::network
+
+namespace perron::network {
+namespace {
+
+// The FleetPlant seam drives the same plant: at states of a simulated trajectory (secondary on,
+// load steps), measure() with the trajectory's set points re-solves the network (KINSOL) to the
+// trajectory's bus voltages, and derivative() plus the law's set-point rates give the DAE's
+// own rates.
+TEST(NetworkPlant, FleetPlantSeamReproducesTheDae) {
+  std::mt19937_64 rng(99);
+  const NetworkSpec spec = random_network(6, 2, 3, false, rng);
+  const Network net(spec);
+  const ClosedLoopModel model = ring_fleet(spec);
+  const NetworkPlantEquations eqs(net, model, {});
+  bool from_pf = false;
+  const std::vector<double> y0 = eqs.initial_state(std::vector<double>(3, 0.6), &from_pf);
+  NetworkSimulationOptions o = run_options(2.0, 0.5);
+  o.simulation.events.push_back({0.5, EventKind::kLoad, 1, 0.01, 0.005, 0.0});
+  const NetworkSimulationResult r = simulate_network(eqs, y0, o);
+  ASSERT_TRUE(r.base.completed) << r.base.failure;
+  const std::vector<double>& y = r.final_state;
+  // The copy inside simulate_network had the load step; apply it here too.
+  NetworkPlantEquations stepped = eqs;
+  stepped.add_load(1, 0.01, 0.005);
+  const NetworkFleetPlant plant(stepped);
+  const std::vector<double> x = plant.plant_state(y);
+  const std::vector<SetPoints> sp = plant.set_points(y);
+  ASSERT_EQ(x.size(), plant.state_size());
+  std::vector<Measurement> m(3);
+  plant.measure(x, sp, m);
+  const NetworkSample s = stepped.sample(y.data());
+  std::vector<double> dx(plant.state_size());
+  plant.derivative(x, sp, dx);
+  std::vector<double> f(y.size());
+  stepped.rates(y.data(), f.data());
+  const InverterSlot slots[kFleetPlantStates] = {kDelta, kPf, kQf, kSoc, kRho};
+  for (int i = 0; i < 3; ++i) {
+    EXPECT_NEAR(m[i].v, s.agents[i].v, 1e-8);
+    EXPECT_EQ(m[i].q, y[eqs.state_index(i, kQf)]);
+    for (int k = 0; k < kFleetPlantStates; ++k)
+      EXPECT_NEAR(dx[kFleetPlantStates * i + k], f[eqs.state_index(i, slots[k])],
+                  1e-6 * (1.0 + std::abs(f[eqs.state_index(i, slots[k])])));
+  }
+}
+
+}  // namespace
+}  // namespace perron::network

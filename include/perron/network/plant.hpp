@@ -147,4 +147,41 @@ class NetworkPlantEquations {
   std::vector<long> triplet_position_;  // value index in CSR of each assemble() push, in order
 };
 
+// The network plant behind the FleetPlant seam (plant.hpp), for simulators and runtimes that
+// drive the plant through explicit set points (the agent-level simulator): the plant's own
+// state per agent is [delta, Pf, Qf, SoC, rho] (kFleetPlantStates, in that order); the set
+// points (Vn, q_set, p_set) come from the controllers. measure() solves the algebraic network
+// (KCL, theory 9.2) for the bus voltages with SUNDIALS KINSOL + KLU on the KCL block of the
+// analytic Jacobian, warm-started from the previous solution; derivative() returns
+// d[delta, Pf, Qf, SoC, rho]/dt (rho: DAPI, which reads the neighbours' rho through the
+// model's graph). A network that cannot be solved gives NaN measurements (the caller's
+// divergence guard stops). Not thread-safe (the warm start is shared).
+inline constexpr int kFleetPlantStates = 5;
+
+class NetworkFleetPlant final : public FleetPlant {
+ public:
+  explicit NetworkFleetPlant(const NetworkPlantEquations& eqs);
+  NodeIndex num_agents() const override { return eqs_.num_agents(); }
+  std::size_t state_size() const override {
+    return static_cast<std::size_t>(kFleetPlantStates * eqs_.num_agents());
+  }
+  void measure(std::span<const double> plant_state, std::span<const SetPoints> set_points,
+               std::span<Measurement> out) const override;
+  void derivative(std::span<const double> plant_state, std::span<const SetPoints> set_points,
+                  std::span<double> out) const override;
+  // The plant state and set points of a full DAE state y (plant.hpp layout).
+  std::vector<double> plant_state(std::span<const double> y) const;
+  std::vector<SetPoints> set_points(std::span<const double> y) const;
+  // The full y with the network solved (what measure() and derivative() evaluate); empty when
+  // KINSOL fails.
+  std::vector<double> solve(std::span<const double> plant_state,
+                            std::span<const SetPoints> set_points) const;
+
+ private:
+  const NetworkPlantEquations& eqs_;
+  mutable std::vector<double> warm_;  // last y (bus voltages reused as the initial guess)
+  std::vector<long> sub_row_ptr_, sub_col_;
+  std::vector<long> sub_from_;  // index into the full Jacobian's values per sub entry
+};
+
 }  // namespace perron::network

@@ -74,6 +74,7 @@ TEST(NetworkScenario, PaperFeederWritesTheNetworkSummaryKeys) {
   const Scenario s = paper_feeder(true);
   const ScenarioRun r = run(s);
   ASSERT_TRUE(r.result.base.completed) << r.result.base.failure;
+  EXPECT_EQ(r.result.base.end_time, s.duration);
   const auto& j = r.summary;
   EXPECT_EQ(j["plant"], "network");
   for (const char* key : {"voltage", "reactive_power", "soc", "active_power", "stability", "run",

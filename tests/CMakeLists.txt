@@ -38,6 +38,10 @@ if(PERRON_TEST_PYTHON)
     add_test(NAME powerflow_oracle COMMAND ${PERRON_TEST_PYTHON}
              ${CMAKE_CURRENT_SOURCE_DIR}/powerflow_oracle.py $<TARGET_FILE:perron_cli>)
     set_tests_properties(powerflow_oracle PROPERTIES TIMEOUT 120)
+    # perron simulate and the scipy peer agree on the paper feeder's trajectory (issue 7).
+    add_test(NAME network_peer_agreement COMMAND ${PERRON_TEST_PYTHON}
+             ${PROJECT_SOURCE_DIR}/bench/network_peer_check.py $<TARGET_FILE:perron_cli>)
+    set_tests_properties(network_peer_agreement PROPERTIES TIMEOUT 300)
   endif()
   # The over-determination of Problem 1 on a network and its remedies, asserted (issue 7).
   add_test(NAME network_overdetermination COMMAND ${PERRON_TEST_PYTHON}

@@ -191,14 +191,19 @@ def simulate(mo, rtol, atol, duration):
     x = plant.initial_state()
     dt = mo.output_interval
     grid = np.round(np.arange(0.0, duration + 0.5 * dt, dt) / dt) * dt
-    times, states = [0.0], [x.copy()]
+    # Outputs are computed segment by segment: the network's loads change at events.
+    times, states, outputs = [0.0], [x.copy()], [plant.outputs(x)]
     events = [e for e in mo.events if e[0] <= duration]
     bounds = sorted({e[0] for e in events if 0.0 < e[0] < duration}) + [duration]
     t0, elapsed, ei = 0.0, 0.0, 0
     for t1 in bounds:
+        applied = False
         while ei < len(events) and events[ei][0] <= t0:
             apply_event(plant, events[ei])
             ei += 1
+            applied = True
+        if applied:  # the sample at an event's time is taken after the event (as perron's)
+            outputs[-1] = plant.outputs(x)
         t_eval = grid[(grid > t0 + 1e-12) & (grid <= t1 + 1e-12)]
         start = time.perf_counter()
         sol = solve_ivp(plant.rhs, (t0, t1), x, method="BDF", rtol=rtol, atol=atol, t_eval=t_eval,
@@ -209,8 +214,9 @@ def simulate(mo, rtol, atol, duration):
         x = sol.y[:, -1].copy()
         times += list(sol.t)
         states += list(sol.y.T)
+        outputs += [plant.outputs(y) for y in sol.y.T]
         t0 = t1
-    return plant, np.array(times), np.array(states), elapsed
+    return plant, np.array(times), np.array(states), outputs, elapsed
 
 
 def apply_event(plant, e):
@@ -238,16 +244,15 @@ def main():
     rtol = a.rtol or mo.rtol
     atol = a.atol or mo.atol
     duration = a.duration or mo.duration
-    plant, times, states, elapsed = simulate(mo, rtol, atol, duration)
-    final = plant.outputs(states[-1])
+    plant, times, states, outputs, elapsed = simulate(mo, rtol, atol, duration)
+    final = outputs[-1]
     if a.trace:
         cols = ["time"]
         for key in ("V", "Q", "P", "E", "Vn", "f"):
             cols += [f"{key}[{i}]" for i in mo.ids]
         with open(a.trace, "w") as f:
             f.write(",".join(cols) + "\n")
-            for t, x in zip(times, states):
-                o = plant.outputs(x)
+            for t, o in zip(times, outputs):
                 row = [t] + [float(v) for key in ("v", "q", "p", "soc", "vn", "f") for v in o[key]]
                 f.write(",".join(repr(v) for v in row) + "\n")
     kq_q = mo.kq * final["q"]

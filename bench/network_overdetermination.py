@@ -137,6 +137,8 @@ def main():
                                          "its final V and Q must be the compromise")
     a = ap.parse_args()
     mo = network_model.read_scenario(a.scenario)
+    if not mo.islanded:
+        raise SystemExit("the study solves islanded equilibria (delta_1 = 0 is the reference)")
     n = len(mo.ids)
     out = {"scenario": os.path.basename(a.scenario), "agents": n}
     eq = Equilibrium(mo)

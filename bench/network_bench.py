@@ -54,7 +54,8 @@ def run_case(perron, name, scenario, tmp, run_peer=True):
     perron_s = time.perf_counter() - start
     summary = json.load(open(os.path.join(out, "summary.json")))
     row = dict(case=name, perron_s=perron_s, peer_s=None, ratio=None, max_final_diff=None,
-               agents=summary.get("agents"))
+               agents=len(summary["agents"]) if isinstance(summary.get("agents"), list)
+               else summary.get("agents"))
     if run_peer:
         trace = os.path.join(tmp, name + "-peer.csv")
         res = subprocess.run([sys.executable, os.path.join(HERE, "peers", "network_peer.py"),
@@ -92,6 +93,7 @@ def main():
                 os.symlink(os.path.abspath(os.path.join(examples, "case33bw.m")),
                            os.path.join(tmp, "case33bw.m"))
             rows.append(run_case(a.perron, name, path, tmp))
+            print(json.dumps(rows[-1]), file=sys.stderr, flush=True)
         gen = subprocess.run([sys.executable, os.path.join(HERE, "network_feeder_gen.py"),
                               "--buses", str(a.buses), "--bess", str(a.bess), "--seed",
                               str(a.seed), "--out", os.path.join(tmp, "feeder")],

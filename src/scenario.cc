@@ -452,6 +452,9 @@ void require_id(const std::string& id) {
 
 std::string scenario_toml(const Scenario& s, std::string_view agents_file,
                           std::string_view edges_file, std::string_view comment) {
+  // The network tables have no writer yet: refuse rather than drop them.
+  if (s.network || s.plant != PlantModel::kAbstract)
+    throw InputError("scenario_toml writes abstract-plant scenarios only (no network tables)");
   std::string out;
   if (!comment.empty()) out += "# " + printable(comment) + "\n";
   const auto key = [&out](std::string_view name, const std::string& value) {
@@ -476,6 +479,7 @@ std::string scenario_toml(const Scenario& s, std::string_view agents_file,
   key("time_scale", toml_number(g.time_scale));
   key("soc_reference", toml_number(g.soc_reference));
   if (s.eigenvalue) key("eigenvalue", toml_number(*s.eigenvalue));
+  if (!s.secondary) key("secondary", "false");
   out += "\n[solver]\n";
   key("rtol", toml_number(s.solver.rtol));
   key("atol", toml_number(s.solver.atol));

@@ -3,6 +3,7 @@
 // units at the solved power flow), the p.u. and SI forms of one network giving one solution,
 // and every kind of bad input refused with the offending table's FILE:LINE.
 #include <gtest/gtest.h>
+#include <unistd.h>
 
 #include <cmath>
 #include <complex>
@@ -14,6 +15,7 @@
 #include "cli_support.hpp"
 #include "perron/atomic_file.hpp"
 #include "perron/error.hpp"
+#include "perron/graph_io.hpp"
 #include "perron/network/powerflow.hpp"
 #include "perron/scenario.hpp"
 
@@ -339,6 +341,20 @@ TEST(ScenarioNetwork, NetworkPlantNeedsANetwork) {
                InputError);
   EXPECT_THROW(parse_scenario(std::string(kAgents) + "[[bus]]\nid = \"1\"\n", "p.toml"),
                InputError);
+}
+
+TEST(ScenarioNetwork, ScenarioTomlKeepsSecondaryAndRefusesNetworks) {
+  const fs::path dir = fs::temp_directory_path() / ("perron-sn-" + std::to_string(::getpid()));
+  fs::create_directories(dir);
+  const Scenario s =
+      parse_scenario(std::string(kAgents) + "[control]\nsecondary = false\n", "s.toml");
+  write_edge_csv(dir / "edges.csv", scenario_graph(s));
+  write_file_atomic(dir / "agents.csv", agents_csv(s.agents, s.reference_voltage));
+  write_file_atomic(dir / "scenario.toml", scenario_toml(s, "agents.csv", "edges.csv"));
+  EXPECT_FALSE(load_scenario(dir / "scenario.toml").secondary);
+  fs::remove_all(dir);
+  // No writer for the network tables: refused, not dropped.
+  EXPECT_THROW(scenario_toml(parse_scenario(si_network(), "n.toml"), "a.csv", "e.csv"), InputError);
 }
 
 #ifdef PERRON_CLI

@@ -229,7 +229,8 @@ TEST(NetworkPlant, JacobianMatchesFiniteDifferences) {
   std::mt19937_64 rng(71);
   for (int trial = 0; trial < 6; ++trial) {
     const bool grid = trial % 2 == 1;
-    const NetworkSpec spec = random_network(6, 3, 3, grid, rng);
+    NetworkSpec spec = random_network(6, 3, 3, grid, rng);
+    spec.frequency_dependent_reactance = trial == 2 || trial == 4;  // islanded trials
     const Network net(spec);
     const ClosedLoopModel model = ring_fleet(spec);
     NetworkPlantOptions po;
@@ -265,6 +266,43 @@ TEST(NetworkPlant, JacobianMatchesFiniteDifferences) {
       }
     }
     EXPECT_LT(worst, 1e-5) << "trial " << trial;
+  }
+}
+
+// X = omega L: the primary-droop steady state is the droop power flow of the network whose
+// reactances and charging are scaled by the frequency the simulation settles at (the power
+// flow itself keeps X at its given values).
+TEST(NetworkPlant, FrequencyDependentReactanceSettlesOnTheScaledPowerFlow) {
+  std::mt19937_64 rng(5150);
+  for (int trial = 0; trial < 3; ++trial) {
+    SCOPED_TRACE(trial);
+    NetworkSpec spec = trial == 0 ? bidram_4der() : random_network(7, 3, 3, false, rng);
+    spec.frequency_dependent_reactance = true;
+    const Network net(spec);
+    const ClosedLoopModel model = ring_fleet(spec);
+    NetworkPlantOptions po;
+    po.secondary = false;
+    const NetworkPlantEquations eqs(net, model, po);
+    const auto n = spec.inverters.size();
+    const NetworkSimulationResult r =
+        simulate_network(eqs, eqs.flat_state(std::vector<double>(n, 0.5)), run_options(10.0, 1.0));
+    ASSERT_TRUE(r.base.completed) << r.base.failure;
+    const NetworkSample s = eqs.sample(r.final_state.data());
+    const double w = s.agents[0].omega;
+    NetworkSpec scaled = spec;
+    scaled.frequency_dependent_reactance = false;
+    for (Line& l : scaled.lines) l.x *= w, l.b *= w;
+    for (Inverter& v : scaled.inverters) v.x *= w;
+    const PowerFlowResult pf = solve_power_flow(Network(scaled));
+    ASSERT_TRUE(pf.converged) << pf.reason;
+    EXPECT_NEAR(pf.frequency_pu, w, 1e-8);
+    for (int i = 0; i < eqs.num_agents(); ++i) {
+      const InverterOutput& o = pf.inverters[eqs.inverter_of(i)];
+      EXPECT_NEAR(s.agents[i].p, o.p_pu, 1e-8);
+      EXPECT_NEAR(s.agents[i].q, o.q_pu, 1e-8);
+      EXPECT_NEAR(s.agents[i].omega, w, 1e-10);
+    }
+    EXPECT_NEAR(s.losses_p, pf.losses_pu.p, 1e-8);
   }
 }
 

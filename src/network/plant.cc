@@ -55,6 +55,14 @@ struct NetworkPlantEquations::Evaluation {
   std::vector<cd> s;       // P + jQ per agent
   std::vector<double> omega;
   std::vector<Measurement> meas;
+  // X = omega L (frequency_dependent_reactance, islanded): Y, the couplings and their
+  // derivatives in omega_ref at the state; empty otherwise (the nominal y_rows_ apply).
+  double omega_net = 1.0;
+  std::vector<std::vector<cd>> yrow, dyrow;
+  std::vector<cd> yc, dyc;
+  cd Y(const std::vector<std::vector<Entry>>& nominal, int k, std::size_t pos) const {
+    return yrow.empty() ? nominal[k][pos].y : yrow[k][pos];
+  }
 };
 
 NetworkPlantEquations::NetworkPlantEquations(const Network& net, const ClosedLoopModel& model,
@@ -62,12 +70,8 @@ NetworkPlantEquations::NetworkPlantEquations(const Network& net, const ClosedLoo
     : net_(&net), model_(&model), options_(options) {
   options_.validate();
   const std::string& src = net.source();
-  if (net.frequency_dependent_reactance()) {
-    throw InputError(
-        "the network plant keeps reactances at their nominal-frequency values: "
-        "frequency_dependent_reactance = true is not supported",
-        src);
-  }
+  frequency_dependent_ =
+      net.frequency_dependent_reactance() && net.mode() == NetworkMode::kIslanded;
   n_ = model.num_agents();
   const int nb = net.num_buses();
   // Agents and inverters one to one, by id.
@@ -137,6 +141,21 @@ NetworkPlantEquations::NetworkPlantEquations(const Network& net, const ClosedLoo
   y_rows_.resize(static_cast<std::size_t>(nb));
   for (int k = 0; k < nb; ++k)
     for (const auto& [c, y] : rows[k]) y_rows_[k].push_back({c, y});
+  // Where each line and coupling sits in y_rows_, to rebuild Y at another frequency.
+  const auto position = [&](int row, int col) {
+    const auto& r = y_rows_[row];
+    const auto it =
+        std::lower_bound(r.begin(), r.end(), col, [](const Entry& e, int c) { return e.col < c; });
+    return static_cast<int>(it - r.begin());
+  };
+  for (const Line& l : net.lines()) {
+    branches_.push_back({l.from, l.to, l.r, l.x, l.b, position(l.from, l.from),
+                         position(l.to, l.to), position(l.from, l.to), position(l.to, l.from)});
+  }
+  for (int i = 0; i < n_; ++i) {
+    const Inverter& v = net.inverters()[inverter_of_[i]];
+    coupling_diag_.push_back(position(v.bus, v.bus));
+  }
   // ZIP load currents I = a V + b V/|V| + c V/|V|^2 (theory 9.2).
   load_a_.assign(static_cast<std::size_t>(nb), 0.0);
   load_b_ = load_a_;
@@ -270,13 +289,43 @@ void NetworkPlantEquations::evaluate(const double* y, Evaluation& ev) const {
   ev.s.resize(static_cast<std::size_t>(n_));
   ev.omega.resize(static_cast<std::size_t>(n_));
   ev.meas.resize(static_cast<std::size_t>(n_));
+  ev.yc.resize(static_cast<std::size_t>(n_));
+  ev.dyc.assign(static_cast<std::size_t>(n_), 0.0);
+  for (int i = 0; i < n_; ++i) ev.yc[i] = coupling_[i].y;
+  if (frequency_dependent_) {
+    // z = r + j omega x, shunt j omega b / 2: y(omega) = 1 / z, dy/domega = -j x y^2.
+    const double w = reference_frequency(y);
+    ev.omega_net = w;
+    ev.yrow.resize(y_rows_.size());
+    ev.dyrow.resize(y_rows_.size());
+    for (std::size_t k = 0; k < y_rows_.size(); ++k) {
+      ev.yrow[k].assign(y_rows_[k].size(), 0.0);
+      ev.dyrow[k].assign(y_rows_[k].size(), 0.0);
+    }
+    for (const Branch& b : branches_) {
+      const cd yb = 1.0 / cd(b.r, w * b.x), dyb = -kJ * b.x * yb * yb;
+      const cd hb(0.0, 0.5 * w * b.b), dhb(0.0, 0.5 * b.b);
+      ev.yrow[b.from][b.ff] += yb + hb, ev.dyrow[b.from][b.ff] += dyb + dhb;
+      ev.yrow[b.to][b.tt] += yb + hb, ev.dyrow[b.to][b.tt] += dyb + dhb;
+      ev.yrow[b.from][b.ft] -= yb, ev.dyrow[b.from][b.ft] -= dyb;
+      ev.yrow[b.to][b.tf] -= yb, ev.dyrow[b.to][b.tf] -= dyb;
+    }
+    for (int i = 0; i < n_; ++i) {
+      const Inverter& inv = net_->inverters()[inverter_of_[i]];
+      ev.yc[i] = 1.0 / cd(inv.r, w * inv.x);
+      ev.dyc[i] = -kJ * inv.x * ev.yc[i] * ev.yc[i];
+      const int bus = coupling_[i].bus;
+      ev.yrow[bus][coupling_diag_[i]] += ev.yc[i];
+      ev.dyrow[bus][coupling_diag_[i]] += ev.dyc[i];
+    }
+  }
   for (int i = 0; i < n_; ++i) {
     const Inverter& inv = net_->inverters()[inverter_of_[i]];
     const double* s = y + state_index(i, kDelta);
     ev.em[i] = s[kVn] - inv.droop_q * (s[kQf] - s[kQset]);
     ev.e[i] = std::polar(1.0, s[kDelta]) * ev.em[i];
     const Coupling& c = coupling_[i];
-    ev.s[i] = ev.e[i] * std::conj(c.y * (ev.e[i] - ev.v[c.bus]));
+    ev.s[i] = ev.e[i] * std::conj(ev.yc[i] * (ev.e[i] - ev.v[c.bus]));
     ev.omega[i] = 1.0 - inv.droop_p * (s[kPf] - s[kPset] - s[kRho]);
     ev.meas[i] = Measurement{std::abs(ev.v[c.bus]), s[kQf], s[kPf], s[kSoc]};
   }
@@ -340,8 +389,9 @@ void NetworkPlantEquations::kcl(const double* y, double* g) const {
     const int u = unknown_of_bus_[k];
     if (u < 0) continue;
     cd i_k = 0.0;
-    for (const Entry& en : y_rows_[k]) i_k += en.y * ev.v[en.col];
-    for (const int a : agents_at_bus_[k]) i_k -= coupling_[a].y * ev.e[a];
+    for (std::size_t pos = 0; pos < y_rows_[k].size(); ++pos)
+      i_k += ev.Y(y_rows_, k, pos) * ev.v[y_rows_[k][pos].col];
+    for (const int a : agents_at_bus_[k]) i_k -= ev.yc[a] * ev.e[a];
     const cd v = ev.v[k];
     const double vm = std::abs(v);
     i_k += load_a_[k] * v + load_b_[k] * v / vm + load_c_[k] * v / (vm * vm);
@@ -389,7 +439,7 @@ void NetworkPlantEquations::assemble(const double* y, double cj, Sink& add) cons
     }
     // S = conj(y) (|E|^2 - E conj(V)), E = Em e^{j delta}, Em = Vn - n (Qf - q_set).
     const Coupling& c = coupling_[i];
-    const cd yb = std::conj(c.y), e = ev.e[i], v = ev.v[c.bus];
+    const cd yb = std::conj(ev.yc[i]), e = ev.e[i], v = ev.v[c.bus];
     const cd u = std::polar(1.0, s[kDelta]);
     const cd ds_dem = yb * (2.0 * ev.em[i] - u * std::conj(v));
     const cd ds_ddelta = -yb * (kJ * e * std::conj(v));
@@ -415,6 +465,14 @@ void NetworkPlantEquations::assemble(const double* y, double cj, Sink& add) cons
     }
     add(row + kPf, col(i, kPf), inv.filter_cutoff);
     add(row + kQf, col(i, kQf), inv.filter_cutoff);
+    if (frequency_dependent_) {
+      // dS/domega = E conj(dy (E - V)), omega = omega_ref through the reference agent.
+      const cd ds_dw = e * std::conj(ev.dyc[i] * (e - v));
+      const double mr = net_->inverters()[inverter_of_[reference_agent_]].droop_p;
+      power_rows(col(reference_agent_, kPf), -mr * ds_dw);
+      power_rows(col(reference_agent_, kPset), mr * ds_dw);
+      power_rows(col(reference_agent_, kRho), mr * ds_dw);
+    }
     if (!options_.secondary) continue;
     // The law (affine): rows Vn, q_set, p_set get -d rates.
     const LawCoefficients& L = law_[i];
@@ -463,16 +521,21 @@ void NetworkPlantEquations::assemble(const double* y, double cj, Sink& add) cons
       add(row, column, dc.real());
       add(row + 1, column, dc.imag());
     };
-    for (const Entry& en : y_rows_[k]) {
+    cd di_dw = 0.0;  // d/domega_ref of the KCL row (frequency-dependent reactances)
+    for (std::size_t pos = 0; pos < y_rows_[k].size(); ++pos) {
+      const Entry& en = y_rows_[k][pos];
+      if (frequency_dependent_) di_dw += ev.dyrow[k][pos] * ev.v[en.col];
       const int at = bus_index(en.col);
       if (at < 0) continue;
-      complex_column(at, en.y);           // d/de_j: Y
-      complex_column(at + 1, kJ * en.y);  // d/df_j: j Y
+      const cd yv = ev.Y(y_rows_, k, pos);
+      complex_column(at, yv);           // d/de_j: Y
+      complex_column(at + 1, kJ * yv);  // d/df_j: j Y
     }
     for (const int a : agents_at_bus_[k]) {
       const Inverter& inv = net_->inverters()[inverter_of_[a]];
       const double* s = y + state_index(a, kDelta);
-      const cd yc = coupling_[a].y;
+      const cd yc = ev.yc[a];
+      if (frequency_dependent_) di_dw -= ev.dyc[a] * ev.e[a];
       const cd u_a = std::polar(1.0, s[kDelta]);
       complex_column(state_index(a, kDelta), -yc * kJ * ev.e[a]);
       complex_column(state_index(a, kVn), -yc * u_a);
@@ -492,6 +555,12 @@ void NetworkPlantEquations::assemble(const double* y, double cj, Sink& add) cons
                   load_c_[k] * d_scaled(2.0, kJ, v.imag());
     complex_column(at, de);
     complex_column(at + 1, df);
+    if (frequency_dependent_) {
+      const double mr = net_->inverters()[inverter_of_[reference_agent_]].droop_p;
+      complex_column(state_index(reference_agent_, kPf), -mr * di_dw);
+      complex_column(state_index(reference_agent_, kPset), mr * di_dw);
+      complex_column(state_index(reference_agent_, kRho), mr * di_dw);
+    }
   }
 }
 
@@ -514,13 +583,14 @@ NetworkSample NetworkPlantEquations::sample(const double* y) const {
   // Losses from the branch currents at both ends (pi model), couplings included.
   cd loss = 0.0;
   for (const Line& l : net_->lines()) {
-    const cd y = 1.0 / cd(l.r, l.x), hb(0.0, 0.5 * l.b);
+    const double w = ev.omega_net;
+    const cd y = 1.0 / cd(l.r, w * l.x), hb(0.0, 0.5 * w * l.b);
     const cd vf = ev.v[l.from], vt = ev.v[l.to];
     loss += vf * std::conj(y * (vf - vt) + hb * vf) + vt * std::conj(y * (vt - vf) + hb * vt);
   }
   for (int i = 0; i < n_; ++i) {
     const cd ee = ev.e[i], vb = ev.v[coupling_[i].bus];
-    const cd ic = coupling_[i].y * (ee - vb);
+    const cd ic = ev.yc[i] * (ee - vb);
     loss += ee * std::conj(ic) - vb * std::conj(ic);
   }
   // Loads: S = conj(a) |V|^2 + conj(b) |V| + conj(c) (theory 9.2).
@@ -533,8 +603,9 @@ NetworkSample NetworkPlantEquations::sample(const double* y) const {
   if (net_->mode() == NetworkMode::kGridConnected) {
     const int k = net_->slack();
     cd i_k = 0.0;
-    for (const Entry& en : y_rows_[k]) i_k += en.y * ev.v[en.col];
-    for (const int a : agents_at_bus_[k]) i_k -= coupling_[a].y * ev.e[a];
+    for (std::size_t pos = 0; pos < y_rows_[k].size(); ++pos)
+      i_k += ev.Y(y_rows_, k, pos) * ev.v[y_rows_[k][pos].col];
+    for (const int a : agents_at_bus_[k]) i_k -= ev.yc[a] * ev.e[a];
     const cd v = ev.v[k];
     const double vm = std::abs(v);
     i_k += load_a_[k] * v + load_b_[k] * v / vm + load_c_[k] * v / (vm * vm);

@@ -60,7 +60,9 @@ class NetworkPlantEquations {
  public:
   // `net` and `model` must outlive the equations. InputError when an agent has no inverter, an
   // inverter no agent, a parameter the plant needs is missing (filter_cutoff > 0,
-  // capacity_kwh > 0, efficiency in (0, 1]), or frequency_dependent_reactance is set.
+  // capacity_kwh > 0, efficiency in (0, 1]). With frequency_dependent_reactance (islanded), the
+  // line and coupling reactances and the line charging follow omega_ref: X = omega X_0,
+  // B = omega B_0 (grid-connected the grid holds omega = 1, so the option has no effect).
   NetworkPlantEquations(const Network& net, const ClosedLoopModel& model,
                         const NetworkPlantOptions& options);
 
@@ -142,6 +144,14 @@ class NetworkPlantEquations {
   std::vector<std::vector<int>> agents_at_bus_;
   std::vector<double> references_;
   std::vector<LawCoefficients> law_;
+  struct Branch {
+    int from, to;
+    double r, x, b;
+    int ff, tt, ft, tf;  // positions in y_rows_[from] / y_rows_[to]
+  };
+  std::vector<Branch> branches_;      // the lines
+  std::vector<int> coupling_diag_;    // per agent: position of its bus's diagonal in y_rows_
+  bool frequency_dependent_ = false;  // X = omega L, B = omega C at omega_ref (islanded)
   std::complex<double> slack_voltage_;
   std::vector<long> row_ptr_, col_;
   std::vector<long> triplet_position_;  // value index in CSR of each assemble() push, in order

@@ -368,7 +368,8 @@ EquilibriumResiduals equilibrium_residuals(const NetworkPlantEquations& eqs, con
   return r;
 }
 
-// With secondary control on, on random small networks: the simulated equilibrium satisfies the
+// With secondary control on, on random small islanded networks: the simulated equilibrium
+// satisfies the
 // controllers' equilibrium equations and, at once, the network equations: the droop power
 // flow with the set points the controllers reached (v_set = Vn, q_set, p_set + rho) returns
 // the same powers, voltages and the nominal frequency.

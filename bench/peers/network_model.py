@@ -134,6 +134,8 @@ def read_scenario(path):
                         shape=(n_ag, n_ag))
 
     net = sc["network"]
+    if net.get("frequency_dependent_reactance", False):
+        raise SystemExit(f"{path}: the peer keeps reactances at the nominal frequency")
     islanded = net["mode"] == "islanded"
     si = net["units"] == "si"
     f0 = net.get("frequency", 60.0)

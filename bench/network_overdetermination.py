@@ -80,11 +80,15 @@ class Equilibrium:
         share_p = mo.kp[1:] * p[1:] - mo.kp[0] * p[0]
         return share_p, e_v, e_q, p, q, v
 
-    def compromise(self, kappa, alpha=0.5):
+    def compromise(self, kappa, alpha=0.5, p_given=None):
+        """The knob's equilibrium; the P side is K^P sharing, or P_2..N = p_given[1:] (the
+        active powers a finite run reached, to compare the Q-V side alone)."""
         mo, g = self.mo, self.mo.gains
 
         def f(z):
-            sp_, e_v, e_q, *_ = self.errors(z, kappa)
+            sp_, e_v, e_q, p, *_ = self.errors(z, kappa)
+            if p_given is not None:
+                sp_ = p[1:] - p_given[1:]
             return np.concatenate([sp_, 2 * alpha * g["kV"] * e_v
                                    + 2 * (1 - alpha) * (mo.kq + mo.n) * g["kQ"] * e_q])
 
@@ -135,6 +139,8 @@ def main():
     ap.add_argument("--json")
     ap.add_argument("--peer-trace", help="a network_peer.py --trace CSV of the same scenario: "
                                          "its final V and Q must be the compromise")
+    ap.add_argument("--perron", help="perron binary: `perron simulate` on the scenario must end "
+                                     "at the compromise")
     a = ap.parse_args()
     mo = network_model.read_scenario(a.scenario)
     if not mo.islanded:
@@ -205,6 +211,31 @@ def main():
         out["peer_final_vs_compromise"] = dict(v=dv, q=dq)
         print(f"5. simulated final state vs the compromise: |dV| {dv:.1e}, |dQ| {dq:.1e} p.u.")
 
+    if a.perron:
+        import subprocess
+        import tempfile
+
+        with tempfile.TemporaryDirectory() as tmp:
+            subprocess.run([a.perron, "simulate", a.scenario, "--out", tmp, "--no-plots",
+                            "--quiet"], check=True)
+            d = np.genfromtxt(os.path.join(tmp, "timeseries.csv"), delimiter=",", names=True)
+        v_sim = np.array([d[f"V{i}"][-1] for i in mo.ids])
+        q_sim = np.array([d[f"Q{i}"][-1] for i in mo.ids])
+        p_sim = np.array([d[f"P{i}"][-1] for i in mo.ids])
+        soc = np.array([d[f"E{i}"][-1] for i in mo.ids])
+        dv = float(np.max(np.abs(v_sim - comp["v"])))
+        dq = float(np.max(np.abs(q_sim - comp["q"])))
+        # The same compromise at the active powers the run reached: the Q-V side alone.
+        z_p, res_p = eq.compromise(kappa, p_given=p_sim)
+        at_p = eq.objectives(z_p, kappa)
+        dv_p = float(np.max(np.abs(v_sim - at_p["v"])))
+        dq_p = float(np.max(np.abs(q_sim - at_p["q"])))
+        out["perron_final_vs_compromise"] = dict(v=dv, q=dq, soc_spread=float(np.ptp(soc)),
+                                                 v_at_its_p=dv_p, q_at_its_p=dq_p)
+        print(f"6. perron simulate's final state vs the compromise: |dV| {dv:.1e}, |dQ| {dq:.1e} "
+              f"p.u. (its SoC spread {np.ptp(soc):.1e}, which the compromise takes as 0); at the "
+              f"run's own P: |dV| {dv_p:.1e}, |dQ| {dq_p:.1e}")
+
     if a.json:
         with open(a.json, "w") as f:
             json.dump(out, f, indent=1)
@@ -221,6 +252,12 @@ def main():
         assert nominal["voltage_error"] < 1e-8 and nominal["reactive_spread"] < 1e-8
         off = [m["kappa_star"] for m in moves if m["load_scale"] != 1.0]
         assert all(o["voltage_error"] > 1e-6 and o["reactive_spread"] > 1e-6 for o in off)
+        if a.perron:
+            assert out["perron_final_vs_compromise"]["v"] < 1e-3
+            assert out["perron_final_vs_compromise"]["q"] < 1e-3
+            # What remains is the lag behind P, still moving with the SoCs at 80 s.
+            assert out["perron_final_vs_compromise"]["v_at_its_p"] < 1e-5
+            assert out["perron_final_vs_compromise"]["q_at_its_p"] < 1e-5
         if a.peer_trace:
             # The compromise assumes SoC balanced (K^P P shared); a finite run is close to it.
             assert out["peer_final_vs_compromise"]["v"] < 1e-3

@@ -42,9 +42,12 @@ if(PERRON_TEST_PYTHON)
     add_test(NAME network_peer_agreement COMMAND ${PERRON_TEST_PYTHON}
              ${PROJECT_SOURCE_DIR}/bench/network_peer_check.py $<TARGET_FILE:perron_cli>)
     set_tests_properties(network_peer_agreement PROPERTIES TIMEOUT 300)
+    # The over-determination of Problem 1 on a network and its remedies, asserted; perron
+    # simulate's final state is the compromise it computes (issue 7).
+    add_test(NAME network_overdetermination COMMAND ${PERRON_TEST_PYTHON}
+             ${PROJECT_SOURCE_DIR}/bench/network_overdetermination.py --check
+             --perron $<TARGET_FILE:perron_cli>)
+    set_tests_properties(network_overdetermination PROPERTIES TIMEOUT 120)
   endif()
-  # The over-determination of Problem 1 on a network and its remedies, asserted (issue 7).
-  add_test(NAME network_overdetermination COMMAND ${PERRON_TEST_PYTHON}
-           ${PROJECT_SOURCE_DIR}/bench/network_overdetermination.py --check)
-  set_tests_properties(network_overdetermination PROPERTIES TIMEOUT 120)
+
 endif()

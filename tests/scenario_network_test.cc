@@ -363,9 +363,27 @@ class ScenarioNetworkCli : public testing::CliFixture {};
 TEST_F(ScenarioNetworkCli, BadNetworkIsOneLineWithFileAndLine) {
   for (const BadCase& c : bad_cases()) {
     const std::string path = file("bad.toml", c.text);
-    const testing::CliRun r = perron("powerflow " + path);
-    expect_one_line(r, 2, path + ":", c.fragment);
+    expect_one_line(perron("powerflow " + path), 2, path + ":", c.fragment);
+    // The scenario reader is the simulator's too.
+    expect_one_line(
+        perron("simulate " + path + " --out " + (dir_ / "out").string() + " --no-plots --quiet"), 2,
+        path + ":", c.fragment);
   }
+}
+
+TEST_F(ScenarioNetworkCli, UnsolvableNetworkIsConvergedFalseWithTheReason) {
+  // 6 MW at bus 3 of a 400 V feeder: beyond the voltage-collapse point, no power flow.
+  std::string text = si_network();
+  text.replace(text.find("p = 6000.0"), 10, "p = 6.0e6");
+  const std::string path = file("heavy.toml", text);
+  const testing::CliRun r = perron("powerflow " + path);
+  ASSERT_EQ(r.code, 0) << r.err;
+  const json j = json::parse(r.out);
+  EXPECT_FALSE(j["converged"].get<bool>());
+  EXPECT_FALSE(j["reason"].get<std::string>().empty());
+  EXPECT_TRUE(j["buses"].empty());
+  EXPECT_TRUE(j["inverters"].empty());
+  EXPECT_TRUE(j["frequency_hz"].is_null());
 }
 
 TEST_F(ScenarioNetworkCli, MalformedCaseFileNamesItsLine) {

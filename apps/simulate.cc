@@ -20,6 +20,7 @@
 #include "perron/network/scenario_run.hpp"
 #include "perron/plotting.hpp"
 #include "perron/report.hpp"
+#include "perron/report_communication.hpp"
 #include "perron/scenario.hpp"
 #include "perron/simulator.hpp"
 #include "perron/stability.hpp"
@@ -108,11 +109,19 @@ int run_simulate(const SimulateArgs& args) {
   ProgressBar progress(options.duration, !args.quiet);
   options.on_sample = [&progress](double t) { progress.update(t); };
   // [plant] model = "network": the same law on the AC network plant (network/scenario_run.hpp).
+  // A [communication] table: the agent-level, sampled simulator with its channels and faults
+  // (refused with the network plant by the scenario reader).
   std::optional<network::NetworkSimulationResult> network_result;
-  if (scenario.plant == PlantModel::kNetwork)
+  std::optional<sim::AgentSimulationResult> agents;
+  if (scenario.plant == PlantModel::kNetwork) {
     network_result = network::run_network_scenario(scenario, model, options);
-  const SimulationResult result = network_result
-                                      ? network_result->base
+  } else if (scenario.communication) {
+    agents = sim::simulate_agents(model, initial_state(scenario, model),
+                                  communication_options(scenario, model, options));
+  }
+  const SimulationResult result = network_result ? network_result->base
+                                  : agents
+                                      ? agents->base
                                       : simulate(model, initial_state(scenario, model), options);
   progress.finish();
 
@@ -129,6 +138,7 @@ int run_simulate(const SimulateArgs& args) {
                                        : timeseries_csv(model, result);
     const std::string summary =
         network_result ? network::network_summary_json(scenario, model, *network_result, stability)
+        : agents       ? summary_json(scenario, model, *agents, stability)
                        : summary_json(scenario, model, result, stability);
     const OutputFile pair[] = {{out / "timeseries.csv", timeseries},
                                {out / "summary.json", summary}};

@@ -1,4 +1,4 @@
-// Tests of the network plant (docs/theory.md section 9) and its IDA simulator. Oracles: the
+// Tests of the network plant (docs/theory.md section 10) and its IDA simulator. Oracles: the
 // droop power flow (solve_power_flow, an independent KINSOL solve of the steady state), the
 // controllers' equilibrium equations written out here from their definitions, and the power
 // balance with the losses computed from the branch currents.
@@ -321,7 +321,7 @@ namespace perron::network {
 namespace {
 
 // The controllers' equilibrium residuals at y, written out from their definitions
-// (docs/theory.md 9.4-9.5) with the model's weights: per agent the E knob's rate
+// (docs/theory.md 10.4-10.5) with the model's weights: per agent the E knob's rate
 // u_V + (KQ + n) u_Q, the P/SoC loop's rate, the DAPI rate, and omega - 1.
 struct EquilibriumResiduals {
   double knob = 0.0, power = 0.0, restoration = 0.0, frequency = 0.0, filters = 0.0;

@@ -1,4 +1,4 @@
-// The network plant's equations (docs/theory.md section 9; plant.hpp).
+// The network plant's equations (docs/theory.md section 10; plant.hpp).
 #include "perron/network/plant.hpp"
 
 #include <fmt/core.h>
@@ -156,7 +156,7 @@ NetworkPlantEquations::NetworkPlantEquations(const Network& net, const ClosedLoo
     const Inverter& v = net.inverters()[inverter_of_[i]];
     coupling_diag_.push_back(position(v.bus, v.bus));
   }
-  // ZIP load currents I = a V + b V/|V| + c V/|V|^2 (theory 9.2).
+  // ZIP load currents I = a V + b V/|V| + c V/|V|^2 (theory 10.2).
   load_a_.assign(static_cast<std::size_t>(nb), 0.0);
   load_b_ = load_a_;
   load_c_ = load_a_;
@@ -593,7 +593,7 @@ NetworkSample NetworkPlantEquations::sample(const double* y) const {
     const cd ic = ev.yc[i] * (ee - vb);
     loss += ee * std::conj(ic) - vb * std::conj(ic);
   }
-  // Loads: S = conj(a) |V|^2 + conj(b) |V| + conj(c) (theory 9.2).
+  // Loads: S = conj(a) |V|^2 + conj(b) |V| + conj(c) (theory 10.2).
   cd load = 0.0;
   for (int k = 0; k < net_->num_buses(); ++k) {
     const double vm = std::abs(ev.v[k]);

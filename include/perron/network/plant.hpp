@@ -1,6 +1,6 @@
 #pragma once
 // The network plant: the secondary controllers of closed_loop.hpp on an AC microgrid with droop
-// inverters (docs/theory.md section 9 states every equation implemented here).
+// inverters (docs/theory.md section 10 states every equation implemented here).
 //
 // The plant is a semi-explicit index-1 DAE F(y', y) = 0 in the unknowns
 //     y = [ per agent i: delta, Pf, Qf, SoC, Vn, q_set, p_set, rho ;  per non-slack bus k: e, f ]
@@ -161,7 +161,7 @@ class NetworkPlantEquations {
 // drive the plant through explicit set points (the agent-level simulator): the plant's own
 // state per agent is [delta, Pf, Qf, SoC, rho] (kFleetPlantStates, in that order); the set
 // points (Vn, q_set, p_set) come from the controllers. measure() solves the algebraic network
-// (KCL, theory 9.2) for the bus voltages with SUNDIALS KINSOL + KLU on the KCL block of the
+// (KCL, theory 10.2) for the bus voltages with SUNDIALS KINSOL + KLU on the KCL block of the
 // analytic Jacobian, warm-started from the previous solution; derivative() returns
 // d[delta, Pf, Qf, SoC, rho]/dt (rho: DAPI, which reads the neighbours' rho through the
 // model's graph). A network that cannot be solved gives NaN measurements (the caller's

@@ -3,7 +3,7 @@
 // (variable-order BDF for the stiff index-1 DAE: SoC moves in hours, voltages settle in
 // seconds) with the sparse KLU direct solver on the analytic Jacobian, integrated between
 // events and sampled on the simulator's output grid (simulator.hpp: output_grid, events,
-// SimulationResult and its objectives). docs/theory.md section 9.
+// SimulationResult and its objectives). docs/theory.md section 10.
 #include <optional>
 #include <span>
 #include <string>

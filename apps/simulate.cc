@@ -108,20 +108,21 @@ int run_simulate(const SimulateArgs& args) {
   }
   ProgressBar progress(options.duration, !args.quiet);
   options.on_sample = [&progress](double t) { progress.update(t); };
-  // A [communication] table: the agent-level, sampled simulator with its channels and faults;
   // [plant] model = "network": the same law on the AC network plant (network/scenario_run.hpp).
-  // (A [communication] scenario on the network plant is refused when the scenario is read.)
-  std::optional<sim::AgentSimulationResult> agents;
+  // A [communication] table: the agent-level, sampled simulator with its channels and faults
+  // (refused with the network plant by the scenario reader).
   std::optional<network::NetworkSimulationResult> network_result;
-  if (scenario.communication) {
+  std::optional<sim::AgentSimulationResult> agents;
+  if (scenario.plant == PlantModel::kNetwork) {
+    network_result = network::run_network_scenario(scenario, model, options);
+  } else if (scenario.communication) {
     agents = sim::simulate_agents(model, initial_state(scenario, model),
                                   communication_options(scenario, model, options));
-  } else if (scenario.plant == PlantModel::kNetwork) {
-    network_result = network::run_network_scenario(scenario, model, options);
   }
-  const SimulationResult result = agents           ? agents->base
-                                  : network_result ? network_result->base
-                                                   : simulate(model, initial_state(scenario, model), options);
+  const SimulationResult result = network_result ? network_result->base
+                                  : agents
+                                      ? agents->base
+                                      : simulate(model, initial_state(scenario, model), options);
   progress.finish();
 
   // Outputs that cannot be written are a failure of the environment (RunFailure, exit 1). The
@@ -136,9 +137,9 @@ int run_simulate(const SimulateArgs& args) {
                                        ? network::network_timeseries_csv(model, *network_result)
                                        : timeseries_csv(model, result);
     const std::string summary =
-        agents           ? summary_json(scenario, model, *agents, stability)
-        : network_result ? network::network_summary_json(scenario, model, *network_result, stability)
-                         : summary_json(scenario, model, result, stability);
+        network_result ? network::network_summary_json(scenario, model, *network_result, stability)
+        : agents       ? summary_json(scenario, model, *agents, stability)
+                       : summary_json(scenario, model, result, stability);
     const OutputFile pair[] = {{out / "timeseries.csv", timeseries},
                                {out / "summary.json", summary}};
     write_files_atomic(pair);

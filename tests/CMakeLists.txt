@@ -16,7 +16,7 @@ else()
   file(GLOB PERRON_TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/*_test.cc)
 endif()
 add_executable(perron_tests ${PERRON_TEST_SOURCES})
-target_link_libraries(perron_tests PRIVATE perron GTest::gtest_main rapidcheck fmt::fmt
+target_link_libraries(perron_tests PRIVATE perron perron_runtime cppzmq GTest::gtest_main rapidcheck fmt::fmt
   nlohmann_json::nlohmann_json Spectra::Spectra)
 target_compile_definitions(perron_tests PRIVATE PERRON_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 if(TARGET perron_cli)

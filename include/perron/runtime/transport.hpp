@@ -40,6 +40,11 @@ struct TransportCounters {
   std::uint64_t oversized = 0;         // refused: longer than the transport's limit
   std::uint64_t queue_full = 0;        // dropped: the receiver's queue was full
   std::uint64_t received = 0;          // returned by poll()
+  // Receiving side of a network transport (ZeroMQ): connection attempts refused because the
+  // peer's key is not a known one (CurveZMQ's ZAP handler), and datagrams dropped because they
+  // were not one frame (multipart) or longer than the limit.
+  std::uint64_t unauthenticated = 0;
+  std::uint64_t malformed = 0;
 };
 
 class Transport {

@@ -34,5 +34,10 @@ Runner add_analyze(CLI::App& app);
 Runner add_generate(CLI::App& app);
 Runner add_bench(CLI::App& app);
 Runner add_powerflow(CLI::App& app);
+// The deployable runtime (issue 9).
+Runner add_keys(CLI::App& app);
+Runner add_agent(CLI::App& app);
+Runner add_designer(CLI::App& app);
+Runner add_launch(CLI::App& app);
 
 }  // namespace perron::cli

@@ -4,9 +4,11 @@
 #include <sys/stat.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <array>
 #include <atomic>
 #include <cerrno>
+#include <chrono>
 #include <cstring>
 #include <future>
 #include <map>
@@ -321,6 +323,17 @@ std::size_t ZmqTransport::poll(std::vector<ReceivedBytes>& out) {
   }
   counters_.received += count;
   return count;
+}
+
+bool ZmqTransport::wait(double seconds) {
+  zmq::pollitem_t item{state_->pull.handle(), 0, ZMQ_POLLIN, 0};
+  const auto ms = std::chrono::milliseconds(static_cast<long>(std::max(0.0, seconds) * 1e3));
+  try {
+    return zmq::poll(&item, 1, ms) > 0;
+  } catch (const zmq::error_t& e) {
+    if (e.num() == EINTR) return false;  // a signal (SIGTERM): the caller checks its stop flag
+    throw;
+  }
 }
 
 TransportCounters ZmqTransport::counters() const {

@@ -97,6 +97,10 @@ class ZmqTransport final : public Transport {
   bool send(std::string_view to, std::span<const std::uint8_t> bytes) override;
   std::size_t poll(std::vector<ReceivedBytes>& out) override;
   TransportCounters counters() const override;
+  // Blocks at most `seconds` (>= 0) until something can be received; returns whether it can.
+  // For an agent's idle time between deadlines (so that arrival times are exact), never inside
+  // send or poll.
+  bool wait(double seconds);
 
   struct State;  // ZeroMQ context and sockets (src/runtime/zmq_transport.cc)
 

@@ -15,6 +15,7 @@ struct AgentArgs {
   std::string fleet, id, log;
   std::optional<double> duration, start_at;
   double startup_timeout = 30.0;
+  std::string capture;
   bool quiet = false;
 };
 }  // namespace
@@ -31,6 +32,8 @@ Runner add_agent(CLI::App& app) {
   cmd->add_option("--startup-timeout", args->startup_timeout,
                   "s to wait for the designer's first row")
       ->capture_default_str();
+  cmd->add_option("--capture", args->capture,
+                  "Append every datagram sent (plaintext, length-prefixed) to this file (audit)");
   cmd->add_flag("--quiet", args->quiet, "No summary line on stderr");
   return [cmd, args]() -> int {
     if (!*cmd) return -1;
@@ -45,6 +48,7 @@ Runner add_agent(CLI::App& app) {
     o.duration = args->duration;
     o.start_time = args->start_at;
     o.startup_timeout = args->startup_timeout;
+    o.capture = args->capture;
     const runtime::AgentStats s = runtime::run_agent(fleet, id, o, stop_requested());
     if (!args->quiet) {
       std::uint64_t rejected = 0;

@@ -32,6 +32,7 @@ struct LaunchArgs {
   std::optional<double> duration;
   double timeout = 600.0;
   bool quiet = false;
+  bool capture = false;
 };
 
 pid_t spawn(const std::vector<std::string>& argv) {
@@ -86,13 +87,17 @@ int run_launch(const LaunchArgs& args) {
       spawn({exe, "designer", "--fleet", args.fleet, "--log", (logs / "designer.jsonl").string(),
              "--duration", format_number(args.timeout + 5), "--quiet"});
   // A common t0 a little ahead, so that every agent has bound and connected by then.
-  const double t0 = runtime::steady_seconds() + 1.0 + 0.02 * fleet.scenario.agents.size();
+  const double t0 = runtime::steady_seconds() + 2.0 + 0.05 * fleet.scenario.agents.size();
   std::vector<pid_t> agents;
   for (const AgentSpec& a : fleet.scenario.agents) {
     std::vector<std::string> argv = {
         exe,          "agent",  "--fleet", args.fleet,
         "--id",       a.id,     "--log",   (logs / ("agent-" + a.id + ".csv")).string(),
         "--duration", duration, "--quiet"};
+    if (args.capture) {
+      argv.push_back("--capture");
+      argv.push_back((logs / ("capture-" + a.id + ".bin")).string());
+    }
     if (!fleet.runtime.lock_step) {
       argv.push_back("--start-at");
       argv.push_back(fmt::format("{:.6f}", t0));
@@ -136,6 +141,8 @@ Runner add_launch(CLI::App& app) {
   cmd->add_option("--out", args->out, "Output directory")->capture_default_str();
   cmd->add_option("--timeout", args->timeout, "Wall-clock bound for the whole run, s")
       ->capture_default_str();
+  cmd->add_flag("--capture", args->capture,
+                "Every agent records the datagrams it sends (logs/capture-ID.bin; privacy audit)");
   cmd->add_flag("--quiet", args->quiet, "No summary line on stderr");
   return [cmd, args]() { return *cmd ? run_launch(*args) : -1; };
 }

@@ -38,5 +38,11 @@ if(PERRON_TEST_PYTHON)
     add_test(NAME powerflow_oracle COMMAND ${PERRON_TEST_PYTHON}
              ${CMAKE_CURRENT_SOURCE_DIR}/powerflow_oracle.py $<TARGET_FILE:perron_cli>)
     set_tests_properties(powerflow_oracle PROPERTIES TIMEOUT 120)
+    # The runtime (issue 9): agent processes over ZeroMQ on 127.0.0.1.
+    foreach(t runtime_launch runtime_kill)
+      add_test(NAME ${t} COMMAND ${PERRON_TEST_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/${t}_test.py
+               $<TARGET_FILE:perron_cli>)
+      set_tests_properties(${t} PROPERTIES TIMEOUT 240 RUN_SERIAL TRUE)
+    endforeach()
   endif()
 endif()

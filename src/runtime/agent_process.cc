@@ -136,6 +136,19 @@ AgentStats run_agent(const Fleet& fleet, NodeIndex id, const AgentRunOptions& op
     for (NodeIndex j : graph.in_neighbours(id)) to.allowed_keys.insert(public_key[j]);
   }
   ZmqTransport transport(to);
+  std::ofstream capture;
+  if (!options.capture.empty()) {
+    capture.open(options.capture, std::ios::binary | std::ios::trunc);
+    if (!capture) throw RunFailure("cannot write the capture", options.capture.string());
+  }
+  const auto send = [&](const std::string& to_endpoint, std::span<const std::uint8_t> bytes) {
+    if (capture.is_open()) {
+      const auto size = static_cast<std::uint32_t>(bytes.size());
+      for (int k = 0; k < 4; ++k) capture.put(static_cast<char>(size >> (8 * k)));
+      capture.write(reinterpret_cast<const char*>(bytes.data()), bytes.size());
+    }
+    return transport.send(to_endpoint, bytes);
+  };
   std::vector<NodeIndex> outs;
   for (NodeIndex j = 0; j < n; ++j) {
     for (NodeIndex k : graph.in_neighbours(j))
@@ -170,7 +183,7 @@ AgentStats run_agent(const Fleet& fleet, NodeIndex id, const AgentRunOptions& op
   const auto announce = [&](Announcement::Kind kind) {
     Announcement a{kind, id, incarnation, ++announce_sequence, steady_seconds()};
     const auto bytes = encode_announcement(a);
-    transport.send(designer_endpoint, bytes);
+    send(designer_endpoint, bytes);
   };
 
   std::uint64_t revision = 0;
@@ -294,7 +307,7 @@ AgentStats run_agent(const Fleet& fleet, NodeIndex id, const AgentRunOptions& op
     const double until = steady_seconds() + options.startup_timeout;
     for (const std::string& ep : out_endpoint) {
       // The out-neighbour may not have bound yet: retry until its connection is up.
-      while (!transport.send(ep, bytes) && steady_seconds() < until && !stop.load()) {
+      while (!send(ep, bytes) && steady_seconds() < until && !stop.load()) {
         transport.wait(0.005);
         receive();
       }
@@ -365,7 +378,7 @@ AgentStats run_agent(const Fleet& fleet, NodeIndex id, const AgentRunOptions& op
     mine.stamp = MessageStamp{id, controller.sequence() + 1, now};
     const comm::EncodedMessage bytes = comm::encode(mine);
     for (const std::string& ep : out_endpoint) {
-      if (transport.send(ep, bytes))
+      if (send(ep, bytes))
         ++stats.sent;
       else
         ++stats.send_refused;

@@ -103,10 +103,12 @@ Fleet parse_fleet(std::string_view toml_text, const std::string& file_name) {
       if (auto d = n.value_exact<double>()) return *d;
       if (auto i = n.value_exact<std::int64_t>()) return static_cast<double>(*i);
       fail(n, "'" + std::string(key) + "' must be a number");
+      return 0.0;
     };
     const auto boolean = [&](const toml::node& n, std::string_view key) {
       if (auto b = n.value_exact<bool>()) return *b;
       fail(n, "'" + std::string(key) + "' must be true or false");
+      return false;
     };
     for (const auto& [k, node] : *t) {
       const std::string_view key = k.str();

@@ -42,6 +42,9 @@ struct AgentRunOptions {
   std::optional<double> start_time;  // steady clock, s: the fleet's common t0
   std::optional<double> duration;    // plant time, s (default: the fleet's)
   double startup_timeout = 30.0;     // s to wait for the first row
+  // When set: every datagram this agent hands to the transport (before CurveZMQ encrypts it)
+  // is appended here, as a 4-byte little-endian length and the bytes (the privacy audit).
+  std::filesystem::path capture;
   void validate() const;
 };
 

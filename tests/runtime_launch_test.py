@@ -1,0 +1,108 @@
+"""The paper case over `perron launch` (4 agent processes + designer, lock-step, CurveZMQ on
+127.0.0.1) reaches `perron simulate`'s equilibrium, and a privacy audit of every datagram the
+agents sent finds none of the capacities, droops or kappas in any encoding.
+
+Lock-step runs the forward-Euler sampled system x_{k+1} = x_k + h f(x_k) (agent_process.hpp),
+which keeps the consensus invariants exactly; its states at t = 80 s differ from the continuous
+ones only by the O(h) error of the transients that have decayed by then, so the tolerance is
+far below the settling tolerance (1e-3). Usage: runtime_launch_test.py PERRON"""
+import json
+import pathlib
+import struct
+import sys
+import tempfile
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+from runtime_support import PAPER, free_base_port, run, write_fleet  # noqa: E402
+
+PERRON = sys.argv[1]
+TOLERANCE = 1e-6
+
+
+def read_capture(path):
+    data = pathlib.Path(path).read_bytes()
+    out, at = [], 0
+    while at + 4 <= len(data):
+        (size,) = struct.unpack_from("<I", data, at)
+        out.append(data[at + 4: at + 4 + size])
+        at += 4 + size
+    assert at == len(data), f"{path}: truncated capture"
+    return out
+
+
+def encodings(x):
+    """Decimal text under which the value x could appear anywhere in a datagram (forms of >= 4
+    characters; shorter ones occur by chance in binary data)."""
+    forms = set()
+    for text in {repr(x), f"{x:.17g}", f"{x:.6g}", f"{x:.6f}", f"{x:.3f}", f"{x:.4e}"}:
+        if len(text) >= 4:
+            forms.add(text.encode())
+    return forms
+
+
+def binary_words(x):
+    """binary64 and binary32 of x, both byte orders. Searched at every 4-byte aligned offset,
+    where every field of the three layouts starts (wire.hpp, codec.hpp): a search at every
+    offset finds exact binary fractions by chance, straddling a counter's zero bytes and a
+    clock's low bytes (1.25 is 00 00 00 00 00 00 f4 3f)."""
+    return {struct.pack("<d", x), struct.pack(">d", x), struct.pack("<f", x), struct.pack(">f", x)}
+
+
+def main():
+    with tempfile.TemporaryDirectory(prefix="perron-launch-") as d:
+        d = pathlib.Path(d)
+        fleet = write_fleet(d, PAPER, period=0.01, lock_step=True, base_port=free_base_port(5),
+                            keys="keys", duration=80.0)
+        r = run([PERRON, "keys", "--fleet", fleet], timeout=30)
+        assert r.returncode == 0, r.stderr
+        r = run([PERRON, "launch", fleet, "--out", d / "out", "--timeout", "120", "--capture"],
+                timeout=180)
+        assert r.returncode == 0, r.stderr
+        (d / "scenario.toml").write_text(PAPER)
+        r = run([PERRON, "simulate", d / "scenario.toml", "--out", d / "sim", "--no-plots",
+                 "--quiet"], timeout=60)
+        assert r.returncode == 0, r.stderr
+        got = json.loads((d / "out" / "summary.json").read_text())
+        want = json.loads((d / "sim" / "summary.json").read_text())
+        assert got["run"]["completed"], got["run"]
+        for key in ["voltage", "reactive_power", "soc", "active_power"]:
+            diff = max(abs(a - b) for a, b in zip(got[key]["final"], want[key]["final"]))
+            print(f"{key}: max |launch - simulate| = {diff:.3g}")
+            assert diff < TOLERANCE, (key, got[key]["final"], want[key]["final"])
+        header = (d / "out" / "timeseries.csv").read_text().splitlines()[0]
+        assert header == (d / "sim" / "timeseries.csv").read_text().splitlines()[0]
+        for agent, stats in got["runtime"].items():
+            assert stats["messages_rejected"] == 0, (agent, stats)
+            assert stats["lock_step_timeouts"] == 0, (agent, stats)
+            assert stats["periods"] == 8001, (agent, stats)
+            for k in ["latency_p50", "latency_p99", "missed_periods"]:
+                assert k in stats
+
+        # Privacy audit: what each agent handed to the transport (the plaintext inside CurveZMQ).
+        secrets = {}
+        for block in PAPER.split("[[agent]]")[1:]:
+            for line in block.splitlines():
+                k, _, v = line.partition("=")
+                if k.strip() in ("kappa", "droop_q", "inv_capacity"):
+                    x = float(v.split("#")[0])
+                    for name, y in ((k.strip(), x), (k.strip() + " inverse", 1 / x)):
+                        secrets[(name, y)] = (encodings(y), binary_words(y))
+        total = 0
+        for cap in sorted((d / "out" / "logs").glob("capture-*.bin")):
+            datagrams = read_capture(cap)
+            assert datagrams, cap
+            total += sum(len(g) for g in datagrams)
+            # Datagram by datagram: a receiver sees each one alone (no false hits across the
+            # boundary of two datagrams).
+            for g in datagrams:
+                words = {g[a:a + w] for w in (4, 8) for a in range(0, len(g) - w + 1, 4)}
+                for (name, x), (forms, binary) in secrets.items():
+                    for f in forms:
+                        assert f not in g, f"{cap.name}: {name} = {x} found as {f!r} in {g.hex()}"
+                    assert not (binary & words), f"{cap.name}: {name} = {x} in {g.hex()}"
+        assert total > 4 * 8000 * 56, total
+        print(f"privacy audit: {total} bytes sent by 4 agents, none of {len(secrets)} values found")
+
+
+if __name__ == "__main__":
+    main()

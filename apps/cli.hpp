@@ -39,5 +39,6 @@ Runner add_keys(CLI::App& app);
 Runner add_agent(CLI::App& app);
 Runner add_designer(CLI::App& app);
 Runner add_launch(CLI::App& app);
+Runner add_plant(CLI::App& app);  // runtime: SunSpec Modbus plant server
 
 }  // namespace perron::cli

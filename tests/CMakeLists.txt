@@ -25,6 +25,8 @@ if(TARGET perron_cli)
   add_dependencies(perron_tests perron_cli)
 endif()
 gtest_discover_tests(perron_tests DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 300)
+# The Modbus tests speak raw libmodbus to the plant server (malformed requests).
+target_link_libraries(perron_tests PRIVATE PkgConfig::LIBMODBUS)
 
 # The plotting module's own tests run under Debian's interpreter (the one with matplotlib).
 find_program(PERRON_TEST_PYTHON NAMES python3 PATHS /usr/bin NO_DEFAULT_PATH)

@@ -83,6 +83,12 @@ int run_launch(const LaunchArgs& args) {
   const std::string exe = fs::read_symlink("/proc/self/exe").string();
   const std::string duration = format_number(fleet.duration());
 
+  // The plant first (its Modbus servers), when the agents drive Modbus devices.
+  pid_t plant = 0;
+  if (fleet.runtime.device == runtime::RuntimeOptions::DeviceKind::kModbus)
+    plant = spawn({exe, "plant", args.fleet, "--duration",
+                   format_number(fleet.duration() + 2 * fleet.runtime.period), "--log",
+                   (logs / "plant.csv").string()});
   const pid_t designer =
       spawn({exe, "designer", "--fleet", args.fleet, "--log", (logs / "designer.jsonl").string(),
              "--duration", format_number(args.timeout + 5), "--quiet"});
@@ -121,6 +127,7 @@ int run_launch(const LaunchArgs& args) {
     }
   }
   stop(designer);
+  if (plant) stop(plant);
   if (stop_requested().load()) throw RunFailure("interrupted");
   const runtime::MergedRun merged = runtime::merge_agent_logs(fleet, logs);
   const OutputFile pair[] = {{out / "timeseries.csv", merged.timeseries},

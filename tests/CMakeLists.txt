@@ -46,5 +46,8 @@ if(PERRON_TEST_PYTHON)
                $<TARGET_FILE:perron_cli>)
       set_tests_properties(${t} PROPERTIES TIMEOUT 240 RUN_SERIAL TRUE)
     endforeach()
+    add_test(NAME runtime_launch_modbus COMMAND ${PERRON_TEST_PYTHON}
+             ${CMAKE_CURRENT_SOURCE_DIR}/runtime_launch_test.py $<TARGET_FILE:perron_cli> --modbus)
+    set_tests_properties(runtime_launch_modbus PROPERTIES TIMEOUT 300 RUN_SERIAL TRUE)
   endif()
 endif()

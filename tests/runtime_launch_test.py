@@ -5,7 +5,10 @@ agents sent finds none of the capacities, droops or kappas in any encoding.
 Lock-step runs the forward-Euler sampled system x_{k+1} = x_k + h f(x_k) (agent_process.hpp),
 which keeps the consensus invariants exactly; its states at t = 80 s differ from the continuous
 ones only by the O(h) error of the transients that have decayed by then, so the tolerance is
-far below the settling tolerance (1e-3). Usage: runtime_launch_test.py PERRON"""
+far below the settling tolerance (1e-3). With --modbus the agents drive `perron plant`'s SunSpec
+Modbus devices in lock-step instead of their local plants: the registers' fixed-point resolution
+(modbus_device.hpp) then bounds the agreement (TOLERANCE_MODBUS), and the audit is skipped (the
+datagrams are the same kind). Usage: runtime_launch_test.py PERRON [--modbus]"""
 import json
 import pathlib
 import struct
@@ -16,7 +19,8 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 from runtime_support import PAPER, free_base_port, run, write_fleet  # noqa: E402
 
 PERRON = sys.argv[1]
-TOLERANCE = 1e-6
+MODBUS = "--modbus" in sys.argv[2:]
+TOLERANCE = 2e-4 if MODBUS else 1e-6
 
 
 def read_capture(path):
@@ -51,8 +55,9 @@ def binary_words(x):
 def main():
     with tempfile.TemporaryDirectory(prefix="perron-launch-") as d:
         d = pathlib.Path(d)
+        extra = {"device": "modbus", "modbus_port_base": free_base_port(4, seed=7)} if MODBUS else {}
         fleet = write_fleet(d, PAPER, period=0.01, lock_step=True, base_port=free_base_port(5),
-                            keys="keys", duration=80.0)
+                            keys="keys", duration=80.0, **extra)
         r = run([PERRON, "keys", "--fleet", fleet], timeout=30)
         assert r.returncode == 0, r.stderr
         r = run([PERRON, "launch", fleet, "--out", d / "out", "--timeout", "120", "--capture"],
@@ -78,6 +83,8 @@ def main():
             for k in ["latency_p50", "latency_p99", "missed_periods"]:
                 assert k in stats
 
+        if MODBUS:
+            return
         # Privacy audit: what each agent handed to the transport (the plaintext inside CurveZMQ).
         secrets = {}
         for block in PAPER.split("[[agent]]")[1:]:

@@ -10,11 +10,13 @@
 #include <nlohmann/json.hpp>
 #include <random>
 #include <thread>
+#include <tuple>
 
 #include "perron/atomic_file.hpp"
 #include "perron/comm/agent_controller.hpp"
 #include "perron/comm/codec.hpp"
 #include "perron/error.hpp"
+#include "perron/runtime/modbus_device.hpp"
 #include "perron/runtime/wire.hpp"
 #include "perron/runtime/zmq_transport.hpp"
 
@@ -170,12 +172,23 @@ AgentStats run_agent(const Fleet& fleet, NodeIndex id, const AgentRunOptions& op
   AgentState s0{AbstractPlant::voltage_setpoint(params.droop_q, spec.v0, spec.q0), spec.q0,
                 spec.soc0, spec.p0};
   LocalDevice device(params, model.gains, s0);
+  // The Modbus device, when the fleet says so: it owns the plant (load events are the plant's),
+  // and an agent that (re)starts continues from the set points the device holds.
+  std::unique_ptr<ModbusDevice> modbus;
+  SetPoints initial = device.set_points();
+  if (fleet.runtime.device == RuntimeOptions::DeviceKind::kModbus) {
+    ModbusDeviceOptions mo;
+    std::tie(mo.host, mo.port) = fleet.device_address(id);
+    mo.timeout = std::max(5.0, lock_step ? options.startup_timeout : 5.0);
+    modbus = std::make_unique<ModbusDevice>(mo);
+    if (auto sp = modbus->read_set_points()) initial = *sp;
+  }
   comm::AgentControllerOptions co;
   co.period = h;
   co.mailbox.staleness_timeout = fleet.mailbox_staleness();
   comm::WeightRow empty_row;
   empty_row.receiver = id;
-  comm::AgentController controller(id, params, model.gains, empty_row, device.set_points(), co);
+  comm::AgentController controller(id, params, model.gains, empty_row, initial, co);
 
   std::random_device entropy;
   const std::uint32_t incarnation = entropy() | 1u;
@@ -301,7 +314,8 @@ AgentStats run_agent(const Fleet& fleet, NodeIndex id, const AgentRunOptions& op
   // of its neighbours at step 0 and takes x_{-1} = x_0 (without it the first step would see
   // empty averages, as if every neighbour had reported zeros, and bias every consensus by h k).
   {
-    AgentMessage m0 = make_message(params, model.gains, device.read());
+    AgentMessage m0 =
+        make_message(params, model.gains, modbus ? modbus->read().measurement : device.read());
     m0.stamp = MessageStamp{id, 0, steady_seconds()};
     const comm::EncodedMessage bytes = comm::encode(m0);
     const double until = steady_seconds() + options.startup_timeout;
@@ -352,14 +366,16 @@ AgentStats run_agent(const Fleet& fleet, NodeIndex id, const AgentRunOptions& op
         const auto skip = static_cast<std::uint64_t>(std::floor(late / h));
         stats.missed_periods += skip;
         step += skip;
-        device.advance(device.set_points(), SetPointRates{}, 0.0, static_cast<double>(skip) * h);
+        if (!modbus)
+          device.advance(device.set_points(), SetPointRates{}, 0.0, static_cast<double>(skip) * h);
         if (step > last_step) break;
       }
     }
     if (stop.load()) break;
-    const double t = static_cast<double>(step) * h;
+    double t = static_cast<double>(step) * h;
     const double now = steady_seconds();
-    while (next_event < events.size() && events[next_event]->event.time <= t + 1e-9 * h) {
+    while (!modbus && next_event < events.size() &&
+           events[next_event]->event.time <= t + 1e-9 * h) {
       const Event& e = events[next_event++]->event;
       if (e.kind == EventKind::kLoad) {
         device.pick_up_load(e.dP, e.dQ);
@@ -373,7 +389,16 @@ AgentStats run_agent(const Fleet& fleet, NodeIndex id, const AgentRunOptions& op
     // neighbours' y_k: x_{k+1} = x_k + h f(x_k), the forward-Euler sampled system, which keeps
     // the consensus loops' invariants u^T x exactly (a one-period delay would shift them by
     // O(h k) at every jump).
-    const Measurement y = device.read();
+    Measurement y;
+    std::uint64_t device_step = 0;
+    if (modbus) {
+      const DeviceReading r = modbus->read();  // lock-step: blocks until the plant's step k
+      y = r.measurement;
+      device_step = r.step;
+      t = r.plant_time;
+    } else {
+      y = device.read();
+    }
     AgentMessage mine = make_message(params, model.gains, y);
     mine.stamp = MessageStamp{id, controller.sequence() + 1, now};
     const comm::EncodedMessage bytes = comm::encode(mine);
@@ -422,14 +447,21 @@ AgentStats run_agent(const Fleet& fleet, NodeIndex id, const AgentRunOptions& op
       if (stop.load()) break;
     }
     const comm::ControllerStep out = controller.step(y, now);
-    const AgentState& s = device.state();
+    // Logged: x_k (Vn by the droop, V = Vn - KQ Q, so that both devices log the same state).
+    const AgentState s =
+        modbus
+            ? AgentState{AbstractPlant::voltage_setpoint(params.droop_q, y.v, y.q), y.q, y.soc, y.p}
+            : device.state();
     log << step << ',' << format_number(t) << ',' << format_number(y.v) << ',' << format_number(s.q)
         << ',' << format_number(s.vn) << ',' << format_number(s.e) << ',' << format_number(s.p)
         << ',' << out.averages.used << ',' << out.averages.missing << ','
         << format_number(out.averages.max_age) << ',' << revision << '\n';
     stats.max_age_used = std::max(stats.max_age_used, out.averages.max_age);
     ++stats.periods;
-    device.advance(controller.set_points(), out.rates, h, h);
+    if (modbus)
+      modbus->write(controller.set_points(), device_step);
+    else
+      device.advance(controller.set_points(), out.rates, h, h);
     if (steady_seconds() >= next_announce) {
       announce(Announcement::kAlive);
       next_announce = steady_seconds() + fleet.runtime.announce_interval;

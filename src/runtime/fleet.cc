@@ -2,6 +2,7 @@
 
 #include <toml++/toml.h>
 
+#include <charconv>
 #include <cmath>
 #include <limits>
 #include <sstream>
@@ -42,6 +43,15 @@ std::string Fleet::endpoint(NodeIndex i) const {
   if (const auto it = runtime.endpoints.find(name); it != runtime.endpoints.end())
     return it->second;
   return "tcp://127.0.0.1:" + std::to_string(runtime.base_port + 1 + i);
+}
+
+std::pair<std::string, int> Fleet::device_address(NodeIndex i) const {
+  const std::string& id = scenario.agents.at(i).id;
+  if (const auto it = runtime.devices.find(id); it != runtime.devices.end()) {
+    const std::size_t colon = it->second.rfind(':');
+    return {it->second.substr(0, colon), std::stoi(it->second.substr(colon + 1))};
+  }
+  return {"127.0.0.1", runtime.modbus_port_base + static_cast<int>(i)};
 }
 
 double Fleet::mailbox_staleness() const {
@@ -136,6 +146,36 @@ Fleet parse_fleet(std::string_view toml_text, const std::string& file_name) {
           auto s = node.value_exact<std::string>();
           if (!s || s->empty()) fail(node, "'keys' must be a non-empty directory name");
           o.keys = *s;
+        } else if (key == "device") {
+          auto d = node.value_exact<std::string>();
+          if (d && *d == "local")
+            o.device = RuntimeOptions::DeviceKind::kLocal;
+          else if (d && *d == "modbus")
+            o.device = RuntimeOptions::DeviceKind::kModbus;
+          else
+            fail(node, "'device' must be \"local\" or \"modbus\"");
+        } else if (key == "modbus_port_base") {
+          auto i = node.value_exact<std::int64_t>();
+          if (!i || *i < 1 || *i > 65535)
+            fail(node, "'modbus_port_base' must be an integer in [1, 65535]");
+          o.modbus_port_base = static_cast<int>(*i);
+        } else if (key == "devices") {
+          const toml::table* e = node.as_table();
+          if (!e) fail(node, "'devices' must be a table of id = \"host:port\"");
+          for (const auto& [id, ep] : *e) {
+            auto s = ep.value_exact<std::string>();
+            const std::size_t colon = s ? s->rfind(':') : std::string::npos;
+            int port = 0;
+            if (colon != std::string::npos && colon > 0) {
+              const char* b = s->data() + colon + 1;
+              const char* e2 = s->data() + s->size();
+              auto r = std::from_chars(b, e2, port);
+              if (r.ec != std::errc() || r.ptr != e2) port = 0;
+            }
+            if (port < 1 || port > 65535)
+              fail(ep, "device of '" + std::string(id.str()) + "' must be \"host:port\"");
+            o.devices[std::string(id.str())] = *s;
+          }
         } else if (key == "endpoints") {
           const toml::table* e = node.as_table();
           if (!e) fail(node, "'endpoints' must be a table of id = \"tcp://host:port\"");
@@ -148,7 +188,7 @@ Fleet parse_fleet(std::string_view toml_text, const std::string& file_name) {
           fail(node, "unknown key '" + std::string(key) +
                          "' (allowed: period, lock_step, base_port, keys, curve, "
                          "staleness_timeout, announce_interval, lock_step_timeout, duration, "
-                         "endpoints)");
+                         "device, modbus_port_base, endpoints, devices)");
         }
       } catch (const InputError& e) {
         if (e.line() > 0) throw;
@@ -159,6 +199,13 @@ Fleet parse_fleet(std::string_view toml_text, const std::string& file_name) {
       o.validate();
     } catch (const InputError& e) {
       throw InputError(e.what(), file_name, line_of(*t));
+    }
+    for (const auto& [id, ep] : o.devices) {
+      bool known = false;
+      for (const AgentSpec& a : fleet.scenario.agents) known = known || a.id == id;
+      if (!known)
+        throw InputError("[runtime.devices]: unknown agent '" + printable(id) + "'", file_name,
+                         line_of(*t));
     }
     for (const auto& [id, ep] : o.endpoints) {
       bool known = id == kDesignerName;

@@ -13,8 +13,13 @@
 //   announce_interval = 0.1    # s between an agent's announcements to the designer
 //   lock_step_timeout = 2.0    # s an agent waits for a lock-step neighbour before going on
 //   duration = 80.0            # s of plant time (default: [scenario] duration)
+//   device = "local"           # "local": the agent integrates its own abstract plant;
+//                              # "modbus": the SunSpec Modbus TCP device (modbus_device.hpp)
+//   modbus_port_base = 15020   # BESS i's Modbus server on modbus_port_base + i (perron plant)
 //   [runtime.endpoints]        # optional, per agent id or "designer": remote endpoints
 //   B3 = "tcp://10.0.0.7:47003"
+//   [runtime.devices]          # optional, per agent id: a real inverter's "host:port"
+//   B3 = "192.168.1.40:502"
 //
 // Keys of [runtime] map one to one onto RuntimeOptions; unknown keys are errors (FILE:LINE).
 #include <filesystem>
@@ -40,6 +45,10 @@ struct RuntimeOptions {
   double lock_step_timeout = 2.0;
   std::optional<double> duration;
   std::map<std::string, std::string> endpoints;  // id (or "designer") -> tcp://host:port
+  enum class DeviceKind { kLocal, kModbus };
+  DeviceKind device = DeviceKind::kLocal;
+  int modbus_port_base = 15020;
+  std::map<std::string, std::string> devices;  // id -> host:port of its Modbus device
 
   // Throws InputError naming the violated constraint.
   void validate() const;
@@ -54,6 +63,8 @@ struct Fleet {
   std::filesystem::path keys_dir() const;
   // Where agent `i` (or the designer, i = -1) binds / is reached.
   std::string endpoint(NodeIndex i) const;
+  // Host and port of agent i's Modbus device.
+  std::pair<std::string, int> device_address(NodeIndex i) const;
   // The mailbox staleness timeout in effect (+inf when none).
   double mailbox_staleness() const;
   // The designer's leave timeout (staleness_timeout, default 0.5 s, in every mode).

@@ -23,6 +23,58 @@ MODBUS = "--modbus" in sys.argv[2:]
 TOLERANCE = 2e-4 if MODBUS else 1e-6
 
 
+def sampled_oracle(h, steps):
+    """The forward-Euler sampled system of the paper case, written here from docs/theory.md and
+    control_law.hpp independently of the C++ code: x_{k+1} = x_k + h r(x_k) for the set points,
+    E integrated exactly over the ramp of P, load events picked up at the first sample at or
+    after their time. Returns {t: [V.., Q.., Vn.., E.., P..]} on every sample."""
+    import numpy as np
+    import tomllib
+    sc = tomllib.loads(PAPER)
+    ag = sc["agent"]
+    ids = [a["id"] for a in ag]
+    n = len(ag)
+    kappa = np.array([a["kappa"] for a in ag])
+    kq = np.array([a["droop_q"] for a in ag])
+    kp = np.array([a["inv_capacity"] for a in ag])
+    b = np.array([1.0 if a.get("leader") else 0.0 for a in ag])
+    c = sc["control"]
+    vr = sc["grid"]["reference_voltage"]
+    ins = [[ids.index(l["from"]) for l in sc["link"] if l["to"] == ids[i]] for i in range(n)]
+
+    def weights(v):
+        w = np.zeros((n, n))
+        for i in range(n):
+            s = sum(v[j] ** 2 for j in ins[i])
+            for j in ins[i]:
+                w[i, j] = v[i] * v[j] / s  # w_ij / l of the minimum-norm design
+        return w
+
+    wv, wq, wp = weights(kappa), weights(1 / kq), weights(1 / kp)
+    q = np.array([a["q0"] for a in ag])
+    p = np.array([a["p0"] for a in ag])
+    e = np.array([a["soc0"] for a in ag])
+    vn = np.array([a["v0"] for a in ag]) + kq * q
+    events = sorted(sc.get("event", []), key=lambda ev: ev["time"])
+    out = {}
+    for k in range(steps + 1):
+        t = round(k * h, 9)
+        for ev in [ev for ev in events if ev["time"] <= t + 1e-9 * h]:
+            i = ids.index(ev["agent"])
+            q[i] += ev["dQ"]
+            p[i] += ev["dP"]
+            events.remove(ev)
+        v = vn - kq * q
+        ed = (c["soc_reference"] - e) / kp
+        out[t] = np.concatenate([v, q, vn, e, p])
+        uq = c["k_reactive"] * (wq @ q - q)
+        uv = c["k_voltage"] * (wv @ v - v + b * (kappa * vr - v))
+        rp = c["k_power"] * (wp @ p - p) + c["k_energy"] * (wp @ ed - ed)
+        e = e - kp / c["time_scale"] * (h * p + 0.5 * h * h * rp)
+        vn, q, p = vn + h * (uv + kq * uq), q + h * uq, p + h * rp
+    return out
+
+
 def read_capture(path):
     data = pathlib.Path(path).read_bytes()
     out, at = [], 0
@@ -74,6 +126,16 @@ def main():
             diff = max(abs(a - b) for a, b in zip(got[key]["final"], want[key]["final"]))
             print(f"{key}: max |launch - simulate| = {diff:.3g}")
             assert diff < TOLERANCE, (key, got[key]["final"], want[key]["final"])
+        if not MODBUS:
+            # Trajectories: the whole run equals the independently written sampled system.
+            oracle = sampled_oracle(0.01, 8000)
+            worst = 0.0
+            lines = (d / "out" / "timeseries.csv").read_text().splitlines()[1:]
+            for line in lines:
+                row = [float(x) for x in line.split(",")]
+                worst = max(worst, max(abs(a - b) for a, b in zip(row[1:], oracle[round(row[0], 9)])))
+            print(f"trajectories: max |launch - sampled oracle| = {worst:.3g} over {len(lines)} rows")
+            assert len(lines) == 4001 and worst < 1e-9, worst
         header = (d / "out" / "timeseries.csv").read_text().splitlines()[0]
         assert header == (d / "sim" / "timeseries.csv").read_text().splitlines()[0]
         for agent, stats in got["runtime"].items():

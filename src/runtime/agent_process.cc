@@ -224,10 +224,17 @@ AgentStats run_agent(const Fleet& fleet, NodeIndex id, const AgentRunOptions& op
         break;
     }
   };
+  // Announcements go out from every receive, i.e. also while the agent waits (for its first row,
+  // a neighbour's connection or a lock-step neighbour): a waiting agent is not a gone one.
+  double next_announce = 0.0;
   const auto receive = [&] {
     inbox.clear();
     transport.poll(inbox);
     const double now = steady_seconds();
+    if (now >= next_announce) {
+      announce(Announcement::kAlive);
+      next_announce = now + fleet.runtime.announce_interval;
+    }
     for (const ReceivedBytes& r : inbox) {
       const auto owner = key_owner.find(r.peer);
       switch (message_kind(r.bytes)) {
@@ -294,7 +301,6 @@ AgentStats run_agent(const Fleet& fleet, NodeIndex id, const AgentRunOptions& op
   // Wait for the first row (the designer may start after us), announcing meanwhile.
   {
     const double until = steady_seconds() + options.startup_timeout;
-    double next_announce = 0.0;
     while (!have_row && !stop.load()) {
       const double now = steady_seconds();
       if (now > until)
@@ -310,9 +316,10 @@ AgentStats run_agent(const Fleet& fleet, NodeIndex id, const AgentRunOptions& op
     }
   }
 
-  // The state before the first step, as sequence 0: the lock-step delayed system needs x_{-1}
-  // of its neighbours at step 0 and takes x_{-1} = x_0 (without it the first step would see
-  // empty averages, as if every neighbour had reported zeros, and bias every consensus by h k).
+  // The state before the first step, as sequence 0, sent to every out-neighbour until its
+  // connection is up: in real time the neighbours' first step then finds it in the mailbox
+  // instead of empty averages (as if every neighbour had reported zeros), and the connections
+  // exist before the first deadline.
   {
     AgentMessage m0 =
         make_message(params, model.gains, modbus ? modbus->read().measurement : device.read());
@@ -344,7 +351,6 @@ AgentStats run_agent(const Fleet& fleet, NodeIndex id, const AgentRunOptions& op
   std::size_t next_event = 0;
 
   const double t0 = options.start_time.value_or(steady_seconds());
-  double next_announce = steady_seconds();
   std::vector<bool> absent(n, false);  // lock-step: timed out, not waited for until it speaks
   const auto deadline_of = [&](std::uint64_t k) { return t0 + static_cast<double>(k) * h; };
 
@@ -465,8 +471,8 @@ AgentStats run_agent(const Fleet& fleet, NodeIndex id, const AgentRunOptions& op
     if (steady_seconds() >= next_announce) {
       announce(Announcement::kAlive);
       next_announce = steady_seconds() + fleet.runtime.announce_interval;
-      log.flush();
     }
+    if (step % 100 == 0) log.flush();
     ++step;
   }
   stats.stopped_by_signal = stop.load();

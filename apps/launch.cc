@@ -9,13 +9,16 @@
 #include <unistd.h>
 
 #include <chrono>
+#include <cstdlib>
 #include <filesystem>
 #include <iostream>
+#include <optional>
 #include <thread>
 
 #include "cli.hpp"
 #include "perron/atomic_file.hpp"
 #include "perron/error.hpp"
+#include "perron/plotting.hpp"
 #include "perron/runtime/agent_process.hpp"
 #include "runtime_signals.hpp"
 
@@ -33,6 +36,7 @@ struct LaunchArgs {
   double timeout = 600.0;
   bool quiet = false;
   bool capture = false;
+  bool no_plots = false;
 };
 
 pid_t spawn(const std::vector<std::string>& argv) {
@@ -133,6 +137,18 @@ int run_launch(const LaunchArgs& args) {
   const OutputFile pair[] = {{out / "timeseries.csv", merged.timeseries},
                              {out / "summary.json", merged.summary}};
   write_files_atomic(pair);
+  if (!args.no_plots) {
+    // The figures of `perron simulate`, from the same files (the module beside this executable;
+    // $PERRON_PYTHON, else Debian's /usr/bin/python3).
+    PlotOptions plot;
+    plot.quiet = args.quiet;
+    if (const char* python = std::getenv("PERRON_PYTHON"); python && *python) plot.python = python;
+    const std::optional<fs::path> script = plot_script_beside(exe);
+    if (!script) throw RunFailure("plotting module perron_plot.py not found (use --no-plots)");
+    plot.script = *script;
+    const PlotOutcome outcome = plot_results(out, plot);
+    if (!outcome.ok) throw RunFailure(outcome.message);
+  }
   if (!args.quiet) std::cerr << "perron: launch: wrote " << printable(out.string()) << "\n";
   return failures ? kExitRuntime : 0;
 }
@@ -148,6 +164,7 @@ Runner add_launch(CLI::App& app) {
   cmd->add_option("--out", args->out, "Output directory")->capture_default_str();
   cmd->add_option("--timeout", args->timeout, "Wall-clock bound for the whole run, s")
       ->capture_default_str();
+  cmd->add_flag("--no-plots", args->no_plots, "Do not draw figures");
   cmd->add_flag("--capture", args->capture,
                 "Every agent records the datagrams it sends (logs/capture-ID.bin; privacy audit)");
   cmd->add_flag("--quiet", args->quiet, "No summary line on stderr");

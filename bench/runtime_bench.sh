@@ -6,7 +6,7 @@ set -eu
 PERRON=${1:-build/perron}
 DURATION=${2:-60}
 DIR=$(mktemp -d /tmp/perron-runtime-bench.XXXXXX)
-trap 'rm -rf "$DIR"' EXIT
+[ "${KEEP:-0}" = 1 ] && echo "keeping $DIR" >&2 || trap 'rm -rf "$DIR"' EXIT
 "$PERRON" generate --family small-world --nodes 32 --degree 3 --seed 1 --out "$DIR" --scenario \
   --duration "$DURATION" >/dev/null
 BASE=$(/usr/bin/python3 -c "import sys; sys.path.insert(0, '$(dirname "$0")/../tests'); from runtime_support import free_base_port; print(free_base_port(33))")

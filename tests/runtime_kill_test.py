@@ -1,7 +1,8 @@
 """kill -9 of one agent mid-run (real time, CurveZMQ, 127.0.0.1): its out-neighbour sees it
 missing within the staleness timeout, the designer declares it gone and re-designs, the three
 left re-converge among themselves; restarted, it rejoins (new incarnation) and the fleet of four
-re-converges. Every process is bounded (--duration, timeouts, kill at the end).
+re-converges; then the designer is killed and the agents run on their last rows to the end.
+Every process is bounded (--duration, timeouts, kill at the end).
 
 Paper case without its load events. B2 is killed: B1 -> B3 -> B4 -> B1 stays strongly connected,
 so the re-designed rows of the three keep the Perron-vector property and they reach consensus
@@ -20,7 +21,7 @@ from runtime_support import PAPER, free_base_port, run, write_fleet  # noqa: E40
 
 PERRON = str(pathlib.Path(sys.argv[1]).resolve())
 PERIOD, STALE = 0.02, 0.5
-KILL_AT, RESTART_AT, END = 5.0, 11.0, 22.0
+KILL_AT, RESTART_AT, DESIGNER_GONE_AT, END = 5.0, 11.0, 15.0, 22.0
 KAPPA = {"B1": 1.12, "B2": 1.05, "B3": 1.01, "B4": 1.1}
 KQ = {"B1": 0.9, "B2": 0.45, "B3": 0.8, "B4": 0.66}
 
@@ -66,6 +67,10 @@ def main():
             survivors = {a: rows(d / f"{a}.csv")[-1] for a in ("B1", "B3", "B4")}
             start("B2r", ["agent", "--fleet", fleet, "--id", "B2", "--log", d / "B2r.csv",
                           "--duration", str(END - RESTART_AT)])
+            # Then the designer dies: the agents keep their last rows to the end.
+            time.sleep(DESIGNER_GONE_AT - RESTART_AT)
+            procs["designer"].send_signal(signal.SIGKILL)
+            procs["designer"].wait(timeout=5)
             for a in ("B1", "B3", "B4", "B2r"):
                 procs[a].wait(timeout=END + 20)
                 assert procs[a].returncode == 0, (a, (d / f"{a}.stderr").read_text())
@@ -107,6 +112,11 @@ def main():
         print(f"three agents before the restart: max |V - kappa| = {v_err:.2e}, KQ Q spread = {q_spread:.2e}")
         # 6 s after the kill the voltages are still settling (the voltage loop's decay rate).
         assert v_err < 1e-2 and q_spread < 1e-3
+        # Every agent ran to its horizon on the rows it had when the designer died.
+        for a in ("B1", "B3", "B4", "B2r"):
+            log = rows(d / f"{a}.csv")
+            tail = [r for r in log if float(r["time"]) >= float(log[-1]["time"]) - 4.0]
+            assert len({r["revision"] for r in tail}) == 1 and int(tail[-1]["missing"]) == 0, a
         final = {a: rows(d / f"{a}.csv")[-1] for a in ("B1", "B3", "B4")}
         final["B2"] = rows(d / "B2r.csv")[-1]
         v_err, q_spread = spread(final)

@@ -112,6 +112,16 @@ def main():
                             keys="keys", duration=80.0, **extra)
         r = run([PERRON, "keys", "--fleet", fleet], timeout=30)
         assert r.returncode == 0, r.stderr
+        assert oct((d / "keys" / "B1.secret").stat().st_mode & 0o777) == "0o600"
+        # Bad input: one line naming the file and line, exit 2; nothing is started.
+        bad = d / "bad.toml"
+        bad.write_text(fleet.read_text() + "peroid = 0.01\n")
+        r = run([PERRON, "launch", bad, "--out", d / "bad"], timeout=30)
+        line = len(fleet.read_text().splitlines()) + 1
+        assert r.returncode == 2 and r.stderr.startswith(f"perron: error: {bad}:{line}: "), r.stderr
+        assert "unknown key 'peroid'" in r.stderr and len(r.stderr.splitlines()) == 1, r.stderr
+        r = run([PERRON, "agent", "--fleet", fleet, "--id", "B9"], timeout=30)
+        assert r.returncode == 2 and "unknown agent 'B9'" in r.stderr, r.stderr
         r = run([PERRON, "launch", fleet, "--out", d / "out", "--timeout", "120", "--capture"],
                 timeout=180)
         assert r.returncode == 0, r.stderr

@@ -186,6 +186,15 @@ AgentStats run_agent(const Fleet& fleet, NodeIndex id, const AgentRunOptions& op
   comm::AgentControllerOptions co;
   co.period = h;
   co.mailbox.staleness_timeout = fleet.mailbox_staleness();
+  // Real time: sequences continue from the wall clock in microseconds, so that a restarted
+  // agent's messages are above its old ones even when no designer tells its neighbours of the
+  // restart (the incarnation in the rows covers the case of a wall clock stepped back).
+  // Lock-step numbers steps from 0 (message of step k = sequence k + 1): its waits rely on it.
+  if (!lock_step)
+    co.sequence_start =
+        static_cast<std::uint64_t>(std::chrono::duration_cast<std::chrono::microseconds>(
+                                       std::chrono::system_clock::now().time_since_epoch())
+                                       .count());
   comm::WeightRow empty_row;
   empty_row.receiver = id;
   comm::AgentController controller(id, params, model.gains, empty_row, initial, co);
@@ -323,7 +332,7 @@ AgentStats run_agent(const Fleet& fleet, NodeIndex id, const AgentRunOptions& op
   {
     AgentMessage m0 =
         make_message(params, model.gains, modbus ? modbus->read().measurement : device.read());
-    m0.stamp = MessageStamp{id, 0, steady_seconds()};
+    m0.stamp = MessageStamp{id, co.sequence_start, steady_seconds()};
     const comm::EncodedMessage bytes = comm::encode(m0);
     const double until = steady_seconds() + options.startup_timeout;
     for (const std::string& ep : out_endpoint) {

@@ -34,6 +34,11 @@ Runner add_analyze(CLI::App& app);
 Runner add_generate(CLI::App& app);
 Runner add_bench(CLI::App& app);
 Runner add_powerflow(CLI::App& app);
+// The deployable runtime (issue 9).
+Runner add_keys(CLI::App& app);
+Runner add_agent(CLI::App& app);
+Runner add_designer(CLI::App& app);
+Runner add_launch(CLI::App& app);
 Runner add_plant(CLI::App& app);  // runtime: SunSpec Modbus plant server
 
 }  // namespace perron::cli

@@ -50,6 +50,15 @@ if(PERRON_TEST_PYTHON)
              ${PROJECT_SOURCE_DIR}/bench/network_overdetermination.py --check
              --perron $<TARGET_FILE:perron_cli>)
     set_tests_properties(network_overdetermination PROPERTIES TIMEOUT 120)
+    # The runtime (issue 9): agent processes over ZeroMQ on 127.0.0.1.
+    foreach(t runtime_launch runtime_kill)
+      add_test(NAME ${t} COMMAND ${PERRON_TEST_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/${t}_test.py
+               $<TARGET_FILE:perron_cli>)
+      set_tests_properties(${t} PROPERTIES TIMEOUT 240 RUN_SERIAL TRUE)
+    endforeach()
+    add_test(NAME runtime_launch_modbus COMMAND ${PERRON_TEST_PYTHON}
+             ${CMAKE_CURRENT_SOURCE_DIR}/runtime_launch_test.py $<TARGET_FILE:perron_cli> --modbus)
+    set_tests_properties(runtime_launch_modbus PROPERTIES TIMEOUT 300 RUN_SERIAL TRUE)
   endif()
 
 endif()

@@ -15,15 +15,18 @@ if(PERRON_DEV_MODULES)
 else()
   file(GLOB PERRON_TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/*_test.cc)
 endif()
-add_executable(perron_tests ${PERRON_TEST_SOURCES})
+add_executable(perron_tests ${PERRON_TEST_SOURCES} ${CMAKE_CURRENT_SOURCE_DIR}/test_paths.cc)
 target_link_libraries(perron_tests PRIVATE perron perron_runtime cppzmq GTest::gtest_main rapidcheck fmt::fmt
   nlohmann_json::nlohmann_json Spectra::Spectra)
-target_compile_definitions(perron_tests PRIVATE PERRON_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+# The absolute paths go into test_paths.cc alone (test_paths.hpp says why).
+set(perron_test_cli "")
 if(TARGET perron_cli)
-  target_compile_definitions(perron_tests PRIVATE PERRON_CLI="$<TARGET_FILE:perron_cli>"
-    PERRON_CMAKE_COMMAND="${CMAKE_COMMAND}")
+  set(perron_test_cli "$<TARGET_FILE:perron_cli>")
+  target_compile_definitions(perron_tests PRIVATE PERRON_TEST_HAVE_CLI=1)
   add_dependencies(perron_tests perron_cli)
 endif()
+set_source_files_properties(${CMAKE_CURRENT_SOURCE_DIR}/test_paths.cc PROPERTIES
+  COMPILE_DEFINITIONS "PERRON_TEST_SOURCE_DIR=\"${PROJECT_SOURCE_DIR}\";PERRON_TEST_CLI=\"${perron_test_cli}\";PERRON_TEST_CMAKE=\"${CMAKE_COMMAND}\"")
 gtest_discover_tests(perron_tests DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 300)
 # The Modbus tests speak raw libmodbus to the plant server (malformed requests).
 target_link_libraries(perron_tests PRIVATE PkgConfig::LIBMODBUS)

@@ -10,6 +10,7 @@
 
 #include "cli_support.hpp"
 #include "perron/atomic_file.hpp"
+#include "test_paths.hpp"
 
 namespace perron::testing {
 namespace {

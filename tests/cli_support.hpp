@@ -13,6 +13,7 @@
 #include <string>
 
 #include "perron/atomic_file.hpp"
+#include "test_paths.hpp"
 
 namespace perron::testing {
 

@@ -15,6 +15,7 @@
 #include "perron/atomic_file.hpp"
 #include "perron/generators.hpp"
 #include "perron/scenario.hpp"
+#include "test_paths.hpp"
 
 namespace {
 

@@ -15,6 +15,7 @@
 
 #include "cli_support.hpp"
 #include "perron/atomic_file.hpp"
+#include "test_paths.hpp"
 
 namespace {
 

@@ -26,6 +26,7 @@
 #include "perron/closed_loop.hpp"
 #include "perron/error.hpp"
 #include "perron/runtime/modbus_device.hpp"
+#include "test_paths.hpp"
 
 namespace perron::runtime {
 namespace {

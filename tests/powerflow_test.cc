@@ -27,6 +27,7 @@
 #include "perron/error.hpp"
 #include "perron/network/matpower.hpp"
 #include "perron/network/network.hpp"
+#include "test_paths.hpp"
 #include "test_support.hpp"
 
 namespace perron::network {

@@ -18,6 +18,7 @@
 #include "perron/graph_io.hpp"
 #include "perron/network/powerflow.hpp"
 #include "perron/scenario.hpp"
+#include "test_paths.hpp"
 
 namespace perron {
 namespace {

@@ -15,6 +15,7 @@
 #include "perron/error.hpp"
 #include "perron/generators.hpp"
 #include "perron/graph_io.hpp"
+#include "test_paths.hpp"
 #include "test_support.hpp"
 
 namespace perron {

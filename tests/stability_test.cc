@@ -36,6 +36,7 @@
 #include "perron/perron_root.hpp"
 #include "perron/report.hpp"
 #include "perron/scenario.hpp"
+#include "test_paths.hpp"
 
 namespace perron {
 namespace {
@@ -829,7 +830,9 @@ TEST(GraphAnalysis, LeaderIsAnOptionValidatedByName) {
     analyze_graph(g, d, o);
     ADD_FAILURE() << "k_power = -5 accepted";
   } catch (const InputError& e) {
-    EXPECT_NE(std::string(e.what()).find("k_power (kP) must be finite and > 0, got -5"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("k_power (kP) must be finite and > 0, got -5"),
+              std::string::npos)
+        << e.what();
   }
   o.k_power = 1.0;
   o.time_scale = std::numeric_limits<double>::infinity();
@@ -904,7 +907,8 @@ TEST_F(AnalyzeCli, LeaderOption) {
       << bad.err;
   const CliRun neg = perron("analyze --graph " + g + " --target " + t + " --kP -5");
   EXPECT_EQ(neg.code, 2);
-  EXPECT_NE(neg.err.find("k_power (kP) must be finite and > 0, got -5"), std::string::npos) << neg.err;
+  EXPECT_NE(neg.err.find("k_power (kP) must be finite and > 0, got -5"), std::string::npos)
+      << neg.err;
 }
 
 // kE = 1e6 puts the smallest stable kP (sqrt(0.42 kE / T) ~ 205) above the search cap 100:

@@ -10,20 +10,15 @@
 #include <filesystem>
 #include <iostream>
 #include <optional>
-#include <set>
 #include <string>
 #include <vector>
 
 #include "cli.hpp"
 #include "perron/atomic_file.hpp"
 #include "perron/error.hpp"
-#include "perron/network/scenario_run.hpp"
 #include "perron/plotting.hpp"
-#include "perron/report.hpp"
-#include "perron/report_communication.hpp"
 #include "perron/scenario.hpp"
-#include "perron/simulator.hpp"
-#include "perron/stability.hpp"
+#include "perron/scenario_run.hpp"
 
 namespace perron::cli {
 
@@ -50,9 +45,13 @@ class ProgressBar {
   ~ProgressBar() { finish(); }
   // Clears the bar so that later messages start on a clean line.
   void finish() {
+    clear();
+    enabled_ = false;
+  }
+  // Erases the bar (redrawn on the next update), for a message in the middle of the run.
+  void clear() {
     if (drawn_) std::cerr << "\r" << std::string(60, ' ') << "\r" << std::flush;
     drawn_ = false;
-    enabled_ = false;
   }
   void update(double t) {
     if (!enabled_) return;
@@ -80,50 +79,24 @@ int run_simulate(const SimulateArgs& args) {
   Scenario scenario = args.scenario.empty()
                           ? parse_scenario(paper_case_toml(), "paper_case.toml (built in)")
                           : load_scenario(args.scenario);
-  if (!args.record.empty() && args.record_every > 0)
-    throw InputError("give --record or --record-every, not both");
-  // A repeated id would give repeated columns in timeseries.csv.
-  for (std::set<std::string> seen; const std::string& id : args.record)
-    if (!seen.insert(id).second) throw InputError("--record lists agent '" + id + "' twice");
-  if (!args.record.empty()) scenario.record = args.record;
-  const ClosedLoopModel model = scenario_model(scenario);
-  const ModelStability stability = analyze_model(model);
-  if (!stability.spectra_computed && !args.quiet) {
-    std::cerr << fmt::format(
-        "perron: warning: {} agents: spectra not computed (above {}); the first-order loops are "
-        "stable by theorem, the second-order gain condition is not verified\n",
-        model.num_agents(), kDenseSpectrumMaxNodes);
-  }
-  if (auto why = instability_reason(stability, scenario.gains)) {
-    if (!args.allow_unstable)
-      throw InputError(*why + "; pass --allow-unstable to simulate anyway", scenario.file);
-    if (!args.quiet)
-      std::cerr << "perron: warning: " << *why << " — simulating anyway (--allow-unstable)\n";
-  }
-  SimulationOptions options = scenario_options(scenario, model);
-  if (args.record_every > 0) {
-    options.record.clear();
-    for (NodeIndex i = 0; i < model.num_agents(); i += args.record_every)
-      options.record.push_back(i);
-  }
-  ProgressBar progress(options.duration, !args.quiet);
+  // The run itself is the library's pipeline (scenario_run.hpp), shared with the Python
+  // module; this command parses arguments, prints, writes the files and draws the figures.
+  RunOptions options;
+  options.record = args.record;
+  options.record_every = args.record_every;
+  options.allow_unstable = args.allow_unstable;
+  // The bar's clock starts here, so it also counts the stability analysis (it shows after 2 s).
+  ProgressBar progress(scenario.duration, !args.quiet);
   options.on_sample = [&progress](double t) { progress.update(t); };
-  // [plant] model = "network": the same law on the AC network plant (network/scenario_run.hpp).
-  // A [communication] table: the agent-level, sampled simulator with its channels and faults
-  // (refused with the network plant by the scenario reader).
-  std::optional<network::NetworkSimulationResult> network_result;
-  std::optional<sim::AgentSimulationResult> agents;
-  if (scenario.plant == PlantModel::kNetwork) {
-    network_result = network::run_network_scenario(scenario, model, options);
-  } else if (scenario.communication) {
-    agents = sim::simulate_agents(model, initial_state(scenario, model),
-                                  communication_options(scenario, model, options));
-  }
-  const SimulationResult result = network_result ? network_result->base
-                                  : agents
-                                      ? agents->base
-                                      : simulate(model, initial_state(scenario, model), options);
+  if (!args.quiet)
+    options.on_warning = [&progress](const std::string& w) {
+      progress.clear();
+      std::cerr << "perron: warning: " << w << "\n";
+    };
+  const ScenarioRun run = run_scenario(std::move(scenario), options);
   progress.finish();
+  const SimulationResult& result = run.result();
+  const ClosedLoopModel& model = run.model;
 
   // Outputs that cannot be written are a failure of the environment (RunFailure, exit 1). The
   // pair is written as a set: a summary.json that cannot be replaced leaves the previous
@@ -133,31 +106,15 @@ int run_simulate(const SimulateArgs& args) {
   fs::create_directories(out, ec);
   if (ec) throw RunFailure("cannot create output directory: " + ec.message(), out.string());
   {
-    const std::string timeseries = network_result
-                                       ? network::network_timeseries_csv(model, *network_result)
-                                       : timeseries_csv(model, result);
-    const std::string summary =
-        network_result ? network::network_summary_json(scenario, model, *network_result, stability)
-        : agents       ? summary_json(scenario, model, *agents, stability)
-                       : summary_json(scenario, model, result, stability);
+    // OutputFile holds views: the texts live in these locals until written.
+    const std::string timeseries = run.timeseries_csv(), summary = run.summary_json();
     const OutputFile pair[] = {{out / "timeseries.csv", timeseries},
                                {out / "summary.json", summary}};
     write_files_atomic(pair);
   }
 
-  if (result.soc_out_of_range && !args.quiet) {
-    const auto& x = *result.soc_out_of_range;
-    std::cerr << fmt::format(
-        "perron: warning: SoC of agent {} left [0, 1] at t = {:g} s (E = {:.6g}); "
-        "the linear model has no SoC limits\n",
-        model.graph.id(x.agent), x.time, x.value);
-  }
-  if (result.solver_warnings > 0 && !args.quiet) {
-    std::cerr << fmt::format("perron: warning: ARKODE issued {} warning(s); the first: {}\n",
-                             result.solver_warnings, result.first_solver_warning);
-  }
   if (!result.completed) {
-    std::cerr << "perron: error: " << printable(scenario.file)
+    std::cerr << "perron: error: " << printable(run.scenario.file)
               << ": simulation stopped: " << printable(result.failure) << "\n";
     return kExitRuntime;
   }
@@ -204,7 +161,7 @@ int run_simulate(const SimulateArgs& args) {
         "perron: {} — {} agents, {:g} s simulated ({} steps): voltage error {:.3g}, Q spread "
         "{:.3g}, "
         "SoC spread {:.3g}, P spread {:.3g}; wrote {}\n",
-        scenario.name, model.num_agents(), result.end_time, result.steps,
+        run.scenario.name, model.num_agents(), result.end_time, result.steps,
         result.voltage.final_error, result.reactive.final_error, result.soc.final_error,
         result.active.final_error, out.string());
   }

@@ -16,7 +16,13 @@ Copies: design_weights' W.data is the library's weight array and W.indices the g
 in-neighbour array (no copy; scipy converts the n + 1 row offsets to its index dtype);
 centrality's vector and a simulation's time are the library's arrays (no copy). A
 simulation's traces are copied once, on first access, from the simulator's per-sample rows
-into one (samples, 5, agents) block; traces["V"] etc. are views into it.
+into one (samples, 5, agents) block; traces["V"] etc. are views into it (a network run's
+traces["f"] is copied on its own from the plant's per-sample frequencies).
+
+simulate() runs the CLI's pipeline (the library's run_scenario): the continuous closed loop, the
+agent-level sampled simulator (scenarios with a [communication] table: delays, losses, faults)
+or the AC network plant ([plant] model = "network"), with the summary.json and timeseries.csv
+of that kind of run.
 """
 
 import json
@@ -74,8 +80,10 @@ class Centrality:
 
 class Simulation:
     """One simulation: summary (dict, exactly summary.json), time (1-D), traces ({"V", "Q",
-    "Vn", "E", "P"} -> time x agent arrays), agents (the recorded ids, the traces' columns),
-    completed, failure, warnings (the CLI's warnings)."""
+    "Vn", "E", "P"} -> time x agent arrays; network runs add "f", the inverters' frequencies in
+    Hz), agents (the recorded ids, the traces' columns), kind ("continuous", "agents" for a
+    scenario with [communication], "network" for [plant] model = "network"), completed,
+    failure, warnings (the CLI's warnings)."""
 
     def __init__(self, run):
         self._run = run
@@ -83,6 +91,7 @@ class Simulation:
         self.time = run.time
         self._traces = None
         self.agents = run.agents
+        self.kind = run.kind
         self.completed = run.completed
         self.failure = run.failure
         self.warnings = run.warnings
@@ -91,10 +100,14 @@ class Simulation:
     def traces(self):
         """{"V", "Q", "Vn", "E", "P"} -> (samples, agents) arrays: views into one block
         copied from the simulator's rows on first access (a sweep that reads only summaries
-        never pays for it)."""
+        never pays for it). A network run adds "f": each recorded inverter's frequency (Hz),
+        timeseries.csv's f[id] columns."""
         if self._traces is None:
             block = self._run.traces()
             self._traces = {g: block[:, k, :] for k, g in enumerate(TRACE_GROUPS)}
+            f = self._run.frequency()
+            if f is not None:
+                self._traces["f"] = f
         return self._traces
 
     def timeseries_csv(self):

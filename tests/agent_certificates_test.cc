@@ -363,6 +363,7 @@ TEST(AgentCertificates, SocLoopDivergesForReceivedDelaysAboveTheRefutedTauStar) 
     }
     ++checked;
   }
+  std::cout << "[ info ] " << checked << " fleets diverged at 1.2 and 2 tau*\n";
   EXPECT_GE(checked, 3);
 }
 

@@ -19,6 +19,10 @@
 //    converge at received delays of 1.1, 3 and 10 times their delay_margin_s, and the SoC loop,
 //    refuted, diverges for a constant received delay above the tau* its reason states. The
 //    period is small enough that sampling does not decide (see the comments there).
+//  - The gap between the two: the sampled first-order loop is delay-independent for periods with
+//    h g (1 + b_max) <= 1 (proved below), and a period inside max_sampling_period_s but above that
+//    can diverge with a received delay of 1.5 periods although analyze reports the loop
+//    delay-independent.
 #include <gtest/gtest.h>
 
 #include <algorithm>
@@ -314,6 +318,44 @@ TEST(AgentCertificates, FirstOrderLoopsConvergeAtReceivedDelaysFarBeyondTheMargi
   }
   EXPECT_EQ(runs, 24);
   EXPECT_EQ(converged, runs);
+}
+
+// The gap between the two certificates: max_sampling_period_s assumes no delay and
+// delay_independent is a continuous-time theorem, and the sampled loop with a received delay
+// needs h g (1 + b_i) <= 1 (above). A period inside max_sampling_period_s but above
+// 1 / (g (1 + b_max)) converges without delay and can diverge with a received delay of 1.5
+// periods (one sample late), a loop that analyze reports as delay-independent. Periods with
+// h g (1 + b_max) <= 1 converge, as proved.
+TEST(AgentCertificates, SampledDelayIndependenceNeedsThePeriodBelowOneOverTheOwnGain) {
+  std::mt19937_64 rng(8805);
+  int counterexamples = 0, proved = 0;
+  for (const ClosedLoopModel& f : fleets(10, 20261223)) {
+    const ModelCertificates c = certify(f);
+    double bmax = 0.0;
+    for (const AgentParameters& a : f.agents) bmax = std::max(bmax, a.pinning_gain);
+    for (Loop loop : {Loop::voltage, Loop::reactive}) {
+      const LoopCertificate& lc = certificate(c, loop);
+      ASSERT_EQ(lc.delay_independent, std::optional<bool>(true));
+      const double g = loop == Loop::voltage ? f.gains.k_voltage : f.gains.k_reactive;
+      const double b = loop == Loop::voltage ? bmax : 0.0;
+      const double h = 0.9 * *lc.max_sampling_period_s;
+      const ClosedLoopModel m = quiet_others(f, loop, h, c);
+      const auto x0 = initial_state(m, loop, rng);
+      const Verdict undelayed = run(m, loop, x0, h, 0.0, 2000, 128000);
+      const Verdict delayed = run(m, loop, x0, h, 1.5 * h, 2000, 128000);
+      EXPECT_EQ(undelayed, Verdict::converged) << name(loop) << " n=" << m.num_agents();
+      if (h * g * (1.0 + b) <= 1.0) {
+        EXPECT_EQ(delayed, Verdict::converged) << name(loop) << " n=" << m.num_agents();
+        ++proved;
+      } else {
+        counterexamples += delayed == Verdict::diverged;
+      }
+    }
+  }
+  std::cout << "[ info ] " << proved << " runs with h g (1 + b) <= 1 converged; " << counterexamples
+            << " with h g (1 + b) > 1 diverged at a 1.5 h received delay\n";
+  EXPECT_GE(proved, 3);
+  EXPECT_GE(counterexamples, 3);
 }
 
 // The SoC loop is refuted (9.3): above tau* (stated in delay_independent_reason) the consensus

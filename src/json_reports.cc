@@ -80,6 +80,7 @@ void add_certificate(json& j, const LoopCertificate& c) {
   j["delay_margin_s"] = opt(c.delay_margin_s);
   j["delay_independent"] = c.delay_independent ? json(*c.delay_independent) : json();
   j["delay_independent_reason"] = c.delay_independent_reason;
+  j["delay_independent_max_period_s"] = opt(c.delay_independent_max_period_s);
   j["certificate_status"] = to_string(c.status);
 }
 

@@ -341,10 +341,13 @@ TEST(AgentCertificates, SampledDelayIndependenceNeedsThePeriodBelowOneOverTheOwn
       const double h = 0.9 * *lc.max_sampling_period_s;
       const ClosedLoopModel m = quiet_others(f, loop, h, c);
       const auto x0 = initial_state(m, loop, rng);
+      // analyze reports the proved bound 1 / (g (1 + b_max)) (computed here from the gains).
+      ASSERT_TRUE(lc.delay_independent_max_period_s.has_value());
+      EXPECT_DOUBLE_EQ(*lc.delay_independent_max_period_s, 1.0 / (g * (1.0 + b)));
       const Verdict undelayed = run(m, loop, x0, h, 0.0, 2000, 128000);
       const Verdict delayed = run(m, loop, x0, h, 1.5 * h, 2000, 128000);
       EXPECT_EQ(undelayed, Verdict::converged) << name(loop) << " n=" << m.num_agents();
-      if (h * g * (1.0 + b) <= 1.0) {
+      if (h <= *lc.delay_independent_max_period_s) {
         EXPECT_EQ(delayed, Verdict::converged) << name(loop) << " n=" << m.num_agents();
         ++proved;
       } else {

@@ -153,11 +153,14 @@ double second_order_received_delay_crossing(const SecondOrderGains& gains) {
 
 // ---- Per loop ---------------------------------------------------------------------------------
 
-LoopCertificate certify_first_order(const LoopSpectrum& spectrum) {
+LoopCertificate certify_first_order(const LoopSpectrum& spectrum, double gain, double max_pinning) {
   LoopCertificate c;
   if (spectrum.stable) {
     c.delay_independent = true;
     c.delay_independent_reason = kFirstOrderIndependent;
+    if (gain > 0.0 && max_pinning >= 0.0) {
+      c.delay_independent_max_period_s = 1.0 / (gain * (1.0 + max_pinning));
+    }
   } else if (spectrum.complete) {
     c.delay_independent = false;
     c.delay_independent_reason = "not stable without delay";
@@ -213,14 +216,19 @@ LoopCertificate certify_second_order(const SecondOrderAnalysis& a, const SecondO
 
 ModelCertificates certify_model(const ClosedLoopModel& model, const ModelStability& stability) {
   const SecondOrderGains g{model.gains.k_power, model.gains.k_energy, model.gains.time_scale};
-  return {certify_first_order(stability.voltage), certify_first_order(stability.reactive),
+  double max_pinning = 0.0;
+  for (const AgentParameters& a : model.agents) max_pinning = std::max(max_pinning, a.pinning_gain);
+  return {certify_first_order(stability.voltage, model.gains.k_voltage, max_pinning),
+          certify_first_order(stability.reactive, model.gains.k_reactive, 0.0),
           certify_second_order(stability.soc, g)};
 }
 
 GraphCertificates certify_graph(const GraphAnalysis& analysis,
                                 const GraphAnalysisOptions& options) {
   const SecondOrderGains g{options.k_power, options.k_energy, options.time_scale};
-  return {certify_first_order(analysis.leaderless), certify_first_order(analysis.pinned),
+  // The pinned loop pins one leader with b = 1 (analyze_graph).
+  return {certify_first_order(analysis.leaderless, options.gain, 0.0),
+          certify_first_order(analysis.pinned, options.gain, 1.0),
           certify_second_order(analysis.second_order, g)};
 }
 

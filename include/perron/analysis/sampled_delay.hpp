@@ -47,6 +47,16 @@ struct LoopCertificate {
   // Decided by theorem (no spectrum needed); the reason states the argument or the counterexample.
   std::optional<bool> delay_independent;
   std::string delay_independent_reason;
+  // First-order loops, sampled with zero-order hold AND received states delayed (the agent-level
+  // simulator and the runtime): delay-independent for every period h <= this bound,
+  // 1 / (g (1 + b_max)) with g the loop's gain and b_max the largest pinning gain. Then every
+  // agent's one-period update x_i+ = (1 - h g (1 + b_i)) x_i + h g (sum_j P_ij x_j(delayed) +
+  // b_i x*) has non-negative coefficients summing to at most 1 (the weights' rows P sum to 1),
+  // a max-norm non-expansion for any delays (docs/theory.md 9.3). A sufficient condition:
+  // periods between it and max_sampling_period_s are stable without delay but may not be with
+  // a received delay of one sample (tests/agent_certificates_test.cc shows such cases). Empty
+  // for the second-order loop and when the loop is not stable.
+  std::optional<double> delay_independent_max_period_s;
   CertificateStatus status = CertificateStatus::unverified;
   std::string reason;  // why unverified (empty when verified)
 };
@@ -85,7 +95,9 @@ double second_order_received_delay_crossing(const SecondOrderGains& gains);
 
 // From the closed-loop spectrum of a first-order loop (eigenvalues of -M, structural zero modes
 // included as LoopSpectrum reports them). Verified when the spectrum is complete.
-LoopCertificate certify_first_order(const LoopSpectrum& spectrum);
+// `gain` is the loop's g (kV or kQ) and `max_pinning` the largest b_i (0 without a leader),
+// for delay_independent_max_period_s.
+LoopCertificate certify_first_order(const LoopSpectrum& spectrum, double gain, double max_pinning);
 // From the second-order analysis (its laplacian_eigenvalues); verified when they are present.
 LoopCertificate certify_second_order(const SecondOrderAnalysis& analysis,
                                      const SecondOrderGains& gains);

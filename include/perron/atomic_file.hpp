@@ -28,6 +28,8 @@ namespace perron {
 // permission bits are kept. Throws RunFailure(path).
 void write_file_atomic(const std::filesystem::path& path, std::string_view contents);
 
+// `contents` is a view: keep the text it points to alive until write_files_atomic returns (bind
+// the strings to named variables first; a view of a temporary dangles and writes garbage).
 struct OutputFile {
   std::filesystem::path path;
   std::string_view contents;

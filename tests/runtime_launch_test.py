@@ -8,7 +8,9 @@ ones only by the O(h) error of the transients that have decayed by then, so the 
 far below the settling tolerance (1e-3). With --modbus the agents drive `perron plant`'s SunSpec
 Modbus devices in lock-step instead of their local plants: the registers' fixed-point resolution
 (modbus_device.hpp) then bounds the agreement (TOLERANCE_MODBUS), and the audit is skipped (the
-datagrams are the same kind). Usage: runtime_launch_test.py PERRON [--modbus]"""
+datagrams are the same kind). Without --modbus, the lock-step timeseries also equals, at every
+sample, that of `perron simulate` on the same scenario with [communication] period = 0.01 over
+ideal links (the agent-level simulator of issue 8): the two run one sampled-data system. Usage: runtime_launch_test.py PERRON [--modbus]"""
 import json
 import pathlib
 import struct
@@ -146,6 +148,30 @@ def main():
                 worst = max(worst, max(abs(a - b) for a, b in zip(row[1:], oracle[round(row[0], 9)])))
             print(f"trajectories: max |launch - sampled oracle| = {worst:.3g} over {len(lines)} rows")
             assert len(lines) == 4001 and worst < 1e-9, worst
+            # The same sampled-data system in `perron simulate`'s agent-level simulator (issue 8)
+            # at the same period over ideal links: at t_k every agent samples y_k and publishes,
+            # every agent then computes r_k from its in-neighbours' step-k messages and holds it
+            # over [t_k, t_k+1) (set points ramp, E integrated over the ramp), docs/theory.md 9.1.
+            (d / "agents.toml").write_text(
+                PAPER + "\n[communication]\nperiod = 0.01\ndelay = 0.0\nloss = 0.0\n")
+            r = run([PERRON, "simulate", d / "agents.toml", "--out", d / "agents", "--no-plots",
+                     "--quiet"], timeout=60)
+            assert r.returncode == 0, r.stderr
+            agents = (d / "agents" / "timeseries.csv").read_text().splitlines()
+            assert agents[0] == (d / "out" / "timeseries.csv").read_text().splitlines()[0]
+            sim_rows = {round(float(x.split(",")[0]), 9): [float(v) for v in x.split(",")[1:]]
+                        for x in agents[1:]}
+            common, worst = 0, 0.0
+            for line in lines:
+                row = [float(x) for x in line.split(",")]
+                other = sim_rows.get(round(row[0], 9))
+                if other is None:
+                    continue
+                common += 1
+                worst = max(worst, max(abs(a - b) for a, b in zip(row[1:], other)))
+            print(f"trajectories: max |launch - simulate [communication]| = {worst:.3g} "
+                  f"over {common} common samples")
+            assert common == 4001 and worst < 1e-9, (common, worst)
         header = (d / "out" / "timeseries.csv").read_text().splitlines()[0]
         assert header == (d / "sim" / "timeseries.csv").read_text().splitlines()[0]
         for agent, stats in got["runtime"].items():

@@ -403,7 +403,10 @@ AgentStats run_agent(const Fleet& fleet, NodeIndex id, const AgentRunOptions& op
     // next sequence, this send time), so that in lock-step every agent's step k uses its
     // neighbours' y_k: x_{k+1} = x_k + h f(x_k), the forward-Euler sampled system, which keeps
     // the consensus loops' invariants u^T x exactly (a one-period delay would shift them by
-    // O(h k) at every jump).
+    // O(h k) at every jump). With the rate r_k held over [t_k, t_k+1) (LocalDevice::advance):
+    //   sp_{k+1} = sp_k + h r_k,   E_{k+1} = E_k - (KP/T) (h P_k + h^2 r_P,k / 2),
+    // the ZOH system of docs/theory.md 9.1 that `perron analyze` certifies and that the
+    // agent-level simulator runs over ideal links (tests/runtime_launch_test.py: equal).
     Measurement y;
     std::uint64_t device_step = 0;
     if (modbus) {

@@ -10,6 +10,7 @@
 #include "cli.hpp"
 #include "perron/atomic_file.hpp"
 #include "perron/error.hpp"
+#include "perron/runtime/fleet.hpp"
 #include "perron/runtime/plant_server.hpp"
 
 namespace perron::cli {
@@ -28,12 +29,15 @@ struct PlantArgs {
 };
 
 int run_plant(const PlantArgs& args) {
-  const runtime::PlantFleet fleet = runtime::load_plant_fleet(args.fleet);
+  // The one fleet reader (runtime/fleet.hpp), as `perron launch` and `perron agent` read the same
+  // file: every [runtime] key is checked (unknown keys are errors), and the plant uses period,
+  // lock_step, duration and modbus_port_base with launch's defaults.
+  const runtime::Fleet fleet = runtime::load_fleet(args.fleet);
   runtime::PlantServerOptions options;
-  options.lock_step = args.lock_step || fleet.lock_step;
-  options.period = args.period.value_or(fleet.period);
-  options.duration = args.duration.value_or(fleet.duration.value_or(fleet.scenario.duration));
-  options.port_base = args.port_base.value_or(fleet.modbus_port_base);
+  options.lock_step = args.lock_step || fleet.runtime.lock_step;
+  options.period = args.period.value_or(fleet.runtime.period);
+  options.duration = args.duration.value_or(fleet.duration());
+  options.port_base = args.port_base.value_or(fleet.runtime.modbus_port_base);
   if (options.port_base < 1)
     throw InputError("--port-base must be in [1, 65535], got " + std::to_string(options.port_base));
   options.validate();
@@ -80,7 +84,8 @@ Runner add_plant(CLI::App& app) {
   cmd->add_option("fleet", args->fleet, "Fleet file (a scenario plus a [runtime] table)")
       ->required();
   cmd->add_flag("--lock-step", args->lock_step,
-                "Advance one period only when every agent acknowledged the step");
+                "Advance one period only when every agent acknowledged the step (also when "
+                "[runtime] lock_step, default true)");
   cmd->add_option("--duration", args->duration,
                   "Plant time to run, s (default: [runtime] duration, else [scenario] duration)");
   cmd->add_option("--period", args->period, "Plant period, s (default: [runtime] period)");

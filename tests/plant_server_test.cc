@@ -13,6 +13,7 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <csignal>
@@ -25,6 +26,7 @@
 #include "perron/atomic_file.hpp"
 #include "perron/closed_loop.hpp"
 #include "perron/error.hpp"
+#include "perron/runtime/fleet.hpp"
 #include "perron/runtime/modbus_device.hpp"
 
 namespace perron::runtime {
@@ -665,28 +667,44 @@ TEST(PlantServerOptions, ValidateNamesTheConstraint) {
   EXPECT_THROW(o.validate(), InputError);
 }
 
-TEST(PlantFleet, ReadsItsRuntimeKeysAndKeepsScenarioLines) {
+// `perron plant` reads its fleet file with launch's reader (runtime/fleet.hpp): the keys it uses
+// (period, lock_step, duration, modbus_port_base) and every other [runtime] key checked.
+TEST(PlantFleet, ReadsItsRuntimeKeysWithTheFleetReader) {
   const std::string text = std::string(kTwoAgents) +
-                           "[runtime]\nperiod = 0.02\nlock_step = true\nmodbus_port_base = 16000\n"
+                           "[runtime]\nperiod = 0.02\nlock_step = false\nmodbus_port_base = 16000\n"
                            "base_port = 47000\n";
-  const PlantFleet f = parse_plant_fleet(text, "fleet.toml");
-  EXPECT_EQ(f.period, 0.02);
-  EXPECT_TRUE(f.lock_step);
-  EXPECT_EQ(f.modbus_port_base, 16000);
-  EXPECT_FALSE(f.duration.has_value());
+  const Fleet f = parse_fleet(text, "fleet.toml");
+  EXPECT_EQ(f.runtime.period, 0.02);
+  EXPECT_FALSE(f.runtime.lock_step);
+  EXPECT_EQ(f.runtime.modbus_port_base, 16000);
+  EXPECT_FALSE(f.runtime.duration.has_value());
+  EXPECT_EQ(f.duration(), f.scenario.duration);
   EXPECT_EQ(f.scenario.agents.size(), 2u);
+  const int runtime_line =
+      static_cast<int>(std::count(text.begin(), text.end(), '\n')) - 4;  // "[runtime]"
+  // An unknown [runtime] key (one the plant does not use either) is an error at its line.
   try {
-    parse_plant_fleet("[runtime]\nperiod = -1\n", "fleet.toml");
+    parse_fleet(text + "peroid = 0.01\n", "fleet.toml");
     FAIL();
   } catch (const InputError& e) {
-    EXPECT_EQ(e.line(), 2);
+    EXPECT_EQ(e.line(), runtime_line + 5) << e.located();
+    EXPECT_NE(std::string(e.what()).find("unknown key 'peroid'"), std::string::npos) << e.what();
+  }
+  try {
+    parse_fleet(text + "modbus_port_base = 0\n", "fleet.toml");
+    FAIL();
+  } catch (const InputError& e) {
+    EXPECT_GT(e.line(), 0) << e.located();
   }
   // A scenario error after the [runtime] table keeps its own line number.
+  const std::string after =
+      std::string(kTwoAgents) + "[runtime]\nperiod = 0.1\n[solver]\nrtl = 1\n";
   try {
-    parse_plant_fleet(std::string("[runtime]\nperiod = 0.1\n[scenario]\nnam = 1\n"), "f.toml");
+    parse_fleet(after, "f.toml");
     FAIL();
   } catch (const InputError& e) {
-    EXPECT_EQ(e.line(), 4) << e.located();
+    EXPECT_EQ(e.line(), static_cast<int>(std::count(after.begin(), after.end(), '\n')))
+        << e.located();
   }
 }
 

@@ -122,6 +122,11 @@ def main():
         line = len(fleet.read_text().splitlines()) + 1
         assert r.returncode == 2 and r.stderr.startswith(f"perron: error: {bad}:{line}: "), r.stderr
         assert "unknown key 'peroid'" in r.stderr and len(r.stderr.splitlines()) == 1, r.stderr
+        # `perron plant` reads the fleet with the same reader: the same one-line error.
+        r = run([PERRON, "plant", bad, "--log", d / "bad-plant.csv"], timeout=30)
+        assert r.returncode == 2 and r.stderr.startswith(f"perron: error: {bad}:{line}: "), r.stderr
+        assert "unknown key 'peroid'" in r.stderr and len(r.stderr.splitlines()) == 1, r.stderr
+        assert not (d / "bad-plant.csv").exists()
         r = run([PERRON, "agent", "--fleet", fleet, "--id", "B9"], timeout=30)
         assert r.returncode == 2 and "unknown agent 'B9'" in r.stderr, r.stderr
         r = run([PERRON, "launch", fleet, "--out", d / "out", "--timeout", "120", "--capture"],

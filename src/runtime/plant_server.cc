@@ -6,16 +6,13 @@
 #include <netinet/in.h>
 #include <sys/select.h>
 #include <sys/socket.h>
-#include <toml++/toml.h>
 #include <unistd.h>
 
 #include <algorithm>
 #include <cerrno>
 #include <chrono>
 #include <cmath>
-#include <fstream>
 #include <limits>
-#include <sstream>
 
 #include "perron/closed_loop.hpp"
 #include "perron/error.hpp"
@@ -583,89 +580,5 @@ ScenarioPlant::ScenarioPlant(const Scenario& scenario, const ss::MapSettings& ma
 }
 
 PlantSetup ScenarioPlant::setup() const { return setup_; }
-
-namespace {
-
-// Blanks the lines of [runtime] and [runtime.*] tables (header to the next table header), so
-// that the scenario reader, which refuses unknown tables, reads the rest with its line numbers.
-std::string without_runtime_tables(std::string_view text) {
-  std::string out;
-  bool in_runtime = false;
-  std::size_t begin = 0;
-  while (begin <= text.size()) {
-    std::size_t end = text.find('\n', begin);
-    if (end == std::string_view::npos) end = text.size();
-    const std::string_view line = text.substr(begin, end - begin);
-    std::string_view t = line;
-    while (!t.empty() && (t.front() == ' ' || t.front() == '\t')) t.remove_prefix(1);
-    if (!t.empty() && t.front() == '[') {
-      std::string_view name = t.substr(t.starts_with("[[") ? 2 : 1);
-      while (!name.empty() && name.front() == ' ') name.remove_prefix(1);
-      in_runtime = name.starts_with("runtime]") || name.starts_with("runtime.") ||
-                   name.starts_with("runtime ]");
-    }
-    if (!in_runtime) out.append(line);
-    if (end < text.size()) out += '\n';
-    begin = end + 1;
-  }
-  return out;
-}
-
-}  // namespace
-
-PlantFleet parse_plant_fleet(std::string_view text, const std::string& file) {
-  toml::table root;
-  try {
-    root = toml::parse(text, file);
-  } catch (const toml::parse_error& e) {
-    throw InputError(std::string(e.description()), file, static_cast<int>(e.source().begin.line));
-  }
-  PlantFleet fleet;
-  const toml::node* rt = root.get("runtime");
-  if (!rt) {
-    fleet.scenario = parse_scenario(text, file);
-    return fleet;
-  }
-  const toml::table* t = rt->as_table();
-  const auto line = [](const toml::node& n) { return static_cast<int>(n.source().begin.line); };
-  if (!t) throw InputError("'runtime' must be a table [runtime]", file, line(*rt));
-  const auto number = [&](std::string_view key) -> std::optional<double> {
-    const toml::node* n = t->get(key);
-    if (!n) return std::nullopt;
-    std::optional<double> v;
-    if (auto d = n->value_exact<double>())
-      v = *d;
-    else if (auto i = n->value_exact<std::int64_t>())
-      v = static_cast<double>(*i);
-    if (!v || !std::isfinite(*v) || *v <= 0.0)
-      throw InputError("[runtime]: '" + std::string(key) + "' must be a finite number > 0", file,
-                       line(*n));
-    return v;
-  };
-  if (auto v = number("period")) fleet.period = *v;
-  fleet.duration = number("duration");
-  if (const toml::node* n = t->get("lock_step")) {
-    auto b = n->value_exact<bool>();
-    if (!b) throw InputError("[runtime]: 'lock_step' must be true or false", file, line(*n));
-    fleet.lock_step = *b;
-  }
-  if (const toml::node* n = t->get("modbus_port_base")) {
-    auto i = n->value_exact<std::int64_t>();
-    if (!i || *i < 1 || *i > 65535)
-      throw InputError("[runtime]: 'modbus_port_base' must be an integer in [1, 65535]", file,
-                       line(*n));
-    fleet.modbus_port_base = static_cast<int>(*i);
-  }
-  fleet.scenario = parse_scenario(without_runtime_tables(text), file);
-  return fleet;
-}
-
-PlantFleet load_plant_fleet(const std::filesystem::path& path) {
-  std::ifstream in(path, std::ios::binary);
-  if (!in) throw InputError("cannot read fleet file", path.string());
-  std::ostringstream text;
-  text << in.rdbuf();
-  return parse_plant_fleet(text.str(), path.string());
-}
 
 }  // namespace perron::runtime

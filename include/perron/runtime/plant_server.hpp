@@ -180,18 +180,4 @@ class ScenarioPlant {
   PlantSetup setup_;
 };
 
-// The keys of a fleet file's [runtime] table that `perron plant` reads: period, lock_step,
-// duration (default: [scenario] duration) and modbus_port_base (BESS i on modbus_port_base + i,
-// default 15020). Other [runtime] keys belong to `perron launch` (runtime/fleet.hpp), which
-// validates the whole table; the scenario is the file without its [runtime] tables.
-struct PlantFleet {
-  Scenario scenario;
-  double period = 0.01;
-  bool lock_step = false;
-  std::optional<double> duration;
-  int modbus_port_base = 15020;
-};
-PlantFleet parse_plant_fleet(std::string_view toml_text, const std::string& file_name);
-PlantFleet load_plant_fleet(const std::filesystem::path& path);
-
 }  // namespace perron::runtime

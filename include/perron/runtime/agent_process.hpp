@@ -10,13 +10,18 @@
 //      is an in-neighbour (else dropped and counted), then Mailbox::deliver (replays, reordering
 //      counted there); a newer row from the designer is installed (set_row), and a sender whose
 //      incarnation changed (it restarted) is forgotten (Mailbox::forget) first;
-//   2. lock-step only: wait (bounded by lock_step_timeout) until every sender of the row has
-//      delivered its message of step k-1; messages of later steps are held back until their
-//      step, so the run is the same whatever the scheduling: x_{k+1} = x_k + h f(x_k, x_{k-1}
-//      of the neighbours), the agent-level sampled system with a one-period delay;
-//   3. read the device, step the controller (rates held over the period, ZOH), publish the
-//      stamped message to every out-neighbour, write the set points;
-//   4. real time: sleep (serving the socket, so arrival times are exact) until the next
+//   2. read the device (y_k at t_k) and publish its stamped message to every out-neighbour;
+//   3. lock-step only: wait (bounded by lock_step_timeout) until every sender of the row has
+//      delivered its message of step k; messages of later steps are held back until their
+//      step, so the run is the same whatever the scheduling;
+//   4. step the controller on y_k and the step-k messages (r_k held over [t_k, t_k+1), ZOH)
+//      and write the set points. In lock-step (whatever the scheduling) this is
+//        sp_{k+1} = sp_k + h r_k(y_k, neighbours' y_k),
+//        E_{k+1}  = E_k - (KP/T) (h P_k + h^2 r_P,k / 2),
+//      the sampled-data system of docs/theory.md 9.1 that `perron analyze` certifies and that
+//      `perron simulate`'s agent-level simulator runs over ideal links (tested equal at every
+//      sample, tests/runtime_launch_test.py);
+//   5. real time: sleep (serving the socket, so arrival times are exact) until the next
 //      deadline; a deadline already past counts as missed periods and is skipped.
 // Every announce_interval the agent tells the designer it is alive. With the designer gone the
 // agent keeps its last rows.

@@ -4,7 +4,7 @@
 //
 //   [runtime]
 //   period = 0.01              # s, every agent's sampling period h
-//   lock_step = true           # reproducible: agent i steps k only with its in-neighbours' k-1
+//   lock_step = true           # reproducible: agent i steps k with its in-neighbours' step k
 //   base_port = 47000          # designer at base_port, agent i at base_port + 1 + i (127.0.0.1)
 //   keys = "keys"              # key directory (relative to the fleet file): ID.key, ID.secret
 //   curve = true               # CurveZMQ; false only for debugging and the plaintext audit

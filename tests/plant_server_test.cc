@@ -553,8 +553,14 @@ TEST_F(PlantCli, ServesLockStepAndStopsOnSigterm) {
 TEST_F(PlantCli, StopsByItselfAtItsDuration) {
   const int base = free_port_base(4);
   ASSERT_GT(base, 0);
-  start({"plant", std::string(PERRON_SOURCE_DIR) + "/examples/paper_case.toml", "--duration", "0.1",
-         "--port-base", std::to_string(base), "--log", (dir_ / "p.csv").string()});
+  // Real time: the fleet reader's default is launch's (lock_step = true, where the plant would
+  // wait for agents), so the fleet file says so.
+  const std::filesystem::path fleet = dir_ / "fleet.toml";
+  write_file_atomic(
+      fleet, perron::read_file(std::string(PERRON_SOURCE_DIR) + "/examples/paper_case.toml") +
+                 "\n[runtime]\nlock_step = false\n");
+  start({"plant", fleet.string(), "--duration", "0.1", "--port-base", std::to_string(base), "--log",
+         (dir_ / "p.csv").string()});
   EXPECT_EQ(finish(5.0), 0);
   EXPECT_NE(next_line().find("\"completed\":true"), std::string::npos);
   std::fclose(out_);

@@ -28,6 +28,7 @@
 #include "perron/error.hpp"
 #include "perron/runtime/fleet.hpp"
 #include "perron/runtime/modbus_device.hpp"
+#include "test_paths.hpp"
 
 namespace perron::runtime {
 namespace {

@@ -17,6 +17,7 @@
 #include "perron/report_communication.hpp"
 #include "perron/scenario_communication.hpp"
 #include "perron/stability.hpp"
+#include "test_paths.hpp"
 
 namespace perron {
 namespace {

@@ -153,8 +153,10 @@ int run_simulate(const SimulateArgs& args) {
         model.graph.id(x.agent), x.time, x.value);
   }
   if (result.solver_warnings > 0 && !args.quiet) {
-    std::cerr << fmt::format("perron: warning: ARKODE issued {} warning(s); the first: {}\n",
-                             result.solver_warnings, result.first_solver_warning);
+    // The network plant integrates with IDA, the abstract plant with ARKODE.
+    std::cerr << fmt::format("perron: warning: {} issued {} warning(s); the first: {}\n",
+                             network_result ? "IDA" : "ARKODE", result.solver_warnings,
+                             result.first_solver_warning);
   }
   if (!result.completed) {
     std::cerr << "perron: error: " << printable(scenario.file)

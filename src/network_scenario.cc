@@ -35,7 +35,7 @@ NetworkSimulationResult run_network_scenario(const Scenario& scenario, const Clo
     throw InputError("the scenario has no network ([plant] model = \"network\")", scenario.file);
   }
   const Network net(*scenario.network);
-  NetworkPlantOptions plant;
+  NetworkPlantOptions plant = scenario.network->plant;
   plant.secondary = scenario.secondary;
   const NetworkPlantEquations eqs(net, model, plant);
   std::vector<double> soc(static_cast<std::size_t>(model.num_agents()));
@@ -99,6 +99,10 @@ std::string network_summary_json(const Scenario& scenario, const ClosedLoopModel
       {"settling_time",
        result.frequency.settling_time ? json(*result.frequency.settling_time) : json()}};
   j["power_balance_max_error"] = number_or_null(result.power_balance_max_error_w);
+  // The set points at the end: every rate tends to 0 (theory 10.4), limits applied.
+  j["setpoints"] = {{"priority_voltage", spec.plant.priority_voltage},
+                    {"final_max_rate", number_or_null(result.final_setpoint_rate)},
+                    {"final_max_restoration_rate", number_or_null(result.final_restoration_rate)}};
   j["losses"] = {{"p", number_or_null(result.final_losses_w)},
                  {"q", number_or_null(result.final_losses_var)}};
   if (spec.mode == NetworkMode::kGridConnected) {

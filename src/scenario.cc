@@ -334,7 +334,10 @@ Scenario parse_scenario(std::string_view text, const std::string& file) {
   if (const auto* t = subtable(root, "control", file)) {
     TableReader r(*t, "[control]", file);
     r.allow_only({"k_voltage", "k_reactive", "k_power", "k_energy", "eigenvalue", "time_scale",
-                  "soc_reference", "secondary"});
+                  "soc_reference", "secondary",
+                  // the network plant's set-point mapping (scenario_network.cc)
+                  "priority_voltage", "frequency_restoration", "k_frequency",
+                  "k_frequency_consensus"});
     s.secondary = r.boolean("secondary").value_or(s.secondary);
     s.gains.k_voltage = r.positive("k_voltage", s.gains.k_voltage);
     s.gains.k_reactive = r.positive("k_reactive", s.gains.k_reactive);

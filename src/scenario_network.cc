@@ -162,6 +162,31 @@ net::Inverter read_inverter(const toml::table& t, const std::string& file, const
   return v;
 }
 
+// The network plant's [control] keys (theory 10.4): read here, allowed by scenario.cc's
+// [control] reader; an abstract-plant scenario that sets them is an error.
+constexpr std::array<std::string_view, 4> kNetworkControlKeys = {
+    "priority_voltage", "frequency_restoration", "k_frequency", "k_frequency_consensus"};
+
+void read_network_control(const toml::table& root, const std::string& file, bool network_plant,
+                          net::NetworkPlantOptions& o) {
+  const auto* t = subtable(root, "control", file);
+  if (!t) return;
+  TableReader r(*t, "[control]", file);
+  for (const std::string_view key : kNetworkControlKeys) {
+    if (t->contains(key) && !network_plant)
+      r.fail(*r.node_or_table(key), fmt::format("'{}' needs [plant] model = \"network\"", key));
+  }
+  o.priority_voltage = r.number("priority_voltage", o.priority_voltage);
+  o.frequency_restoration = r.boolean("frequency_restoration").value_or(o.frequency_restoration);
+  o.k_frequency = r.number("k_frequency", o.k_frequency);
+  o.k_frequency_consensus = r.number("k_frequency_consensus", o.k_frequency_consensus);
+  try {
+    o.validate();
+  } catch (const InputError& e) {
+    throw InputError(e.what(), file, r.line());
+  }
+}
+
 }  // namespace
 
 void read_network_tables(const toml::table& root, Scenario& s) {
@@ -186,6 +211,8 @@ void read_network_tables(const toml::table& root, Scenario& s) {
   const auto load_tables = table_array(root, "load", file);
   const auto inverter_tables = table_array(root, "inverter", file);
   if (!nt) {
+    net::NetworkPlantOptions unused;  // refuses the network [control] keys without a network
+    read_network_control(root, file, network_plant, unused);
     for (const auto* list : {&bus_tables, &line_tables, &load_tables, &inverter_tables}) {
       if (!list->empty())
         throw InputError("network tables need a [network] table (mode, frequency, units, bases)",
@@ -199,7 +226,7 @@ void read_network_tables(const toml::table& root, Scenario& s) {
 
   TableReader r(*nt, "[network]", file);
   r.allow_only({"mode", "frequency", "units", "base_voltage", "base_power", "case", "case_units",
-                "pcc", "frequency_dependent_reactance"});
+                "pcc", "frequency_dependent_reactance", "setpoint_limits", "v_min", "v_max"});
   net::NetworkSpec spec;
   spec.source = file;
   const auto mode = r.string("mode");
@@ -214,6 +241,11 @@ void read_network_tables(const toml::table& root, Scenario& s) {
   const bool grid = spec.mode == net::NetworkMode::kGridConnected;
   spec.frequency_hz = r.positive("frequency", 60.0);
   spec.frequency_dependent_reactance = r.boolean("frequency_dependent_reactance").value_or(false);
+  // The set-point mapping (theory 10.4): limits here, the loops' weighting in [control].
+  spec.plant.setpoint_limits = r.boolean("setpoint_limits").value_or(spec.plant.setpoint_limits);
+  spec.plant.v_min = r.positive("v_min", spec.plant.v_min);
+  spec.plant.v_max = r.positive("v_max", spec.plant.v_max);
+  read_network_control(root, file, network_plant, spec.plant);
   const auto units = r.string("units");
   if (units != "si" && units != "pu")
     r.fail(*r.node_or_table("units"), "'units' must be \"si\" or \"pu\"" +

@@ -355,7 +355,10 @@ EquilibriumResiduals equilibrium_residuals(const NetworkPlantEquations& eqs, con
     const double u_q = g.k_reactive * (aq - at(i, kQf));
     const double u_v =
         g.k_voltage * (av - v + a.pinning_gain * (a.kappa * eqs.references()[i] - v));
-    r.knob = std::max(r.knob, std::abs(u_v + (a.droop_q + inv.droop_q) * u_q));
+    // u' = 2 [w (u_v + KQ u_q) + (1 - w) n u_q] = 0 (theory 10.4; w = priority_voltage).
+    const double w = eqs.options().priority_voltage;
+    r.knob =
+        std::max(r.knob, std::abs(2.0 * (w * u_v + (1.0 - w) * (a.droop_q + inv.droop_q) * u_q)));
     r.power =
         std::max(r.power, std::abs(g.k_power * (ap - at(i, kPf)) + g.k_energy * (ae - ed(i))));
     r.restoration = std::max(r.restoration, std::abs(eqs.options().k_frequency *
@@ -381,12 +384,21 @@ TEST(NetworkPlant, SecondaryEquilibriumSatisfiesControllersAndNetwork) {
     for (Inverter& v : spec.inverters) v.capacity_kwh = 1e9;  // SoC frozen: a true equilibrium
     const Network net(spec);
     const ClosedLoopModel model = ring_fleet(spec);
-    const NetworkPlantEquations eqs(net, model, {});
+    // Two priority weights: the equilibrium is the weighted one (theory 10.4).
+    NetworkPlantOptions options;
+    options.priority_voltage = trial < 2 ? 0.5 : 0.85;
+    const NetworkPlantEquations eqs(net, model, options);
     bool from_pf = false;
     const std::vector<double> y0 = eqs.initial_state(std::vector<double>(3, 0.7), &from_pf);
     ASSERT_TRUE(from_pf);
     const NetworkSimulationResult r = simulate_network(eqs, y0, run_options(120.0, 1.0));
     ASSERT_TRUE(r.base.completed) << r.base.failure;
+    // An equilibrium of the states: every set-point rate at 0, u bounded.
+    EXPECT_LT(r.final_setpoint_rate, 1e-7);
+    for (int i = 0; i < eqs.num_agents(); ++i) {
+      EXPECT_GT(r.final_state[eqs.state_index(i, kU)], options.v_min);
+      EXPECT_LT(r.final_state[eqs.state_index(i, kU)], options.v_max);
+    }
     const double* y = r.final_state.data();
     const EquilibriumResiduals e = equilibrium_residuals(eqs, y);
     EXPECT_LT(e.knob, 1e-7);
@@ -398,7 +410,7 @@ TEST(NetworkPlant, SecondaryEquilibriumSatisfiesControllersAndNetwork) {
     NetworkSpec at = spec;
     for (int i = 0; i < eqs.num_agents(); ++i) {
       Inverter& v = at.inverters[eqs.inverter_of(i)];
-      v.v_set = y[eqs.state_index(i, kVn)];
+      v.v_set = y[eqs.state_index(i, kU)];
       v.q_set = y[eqs.state_index(i, kQset)];
       v.p_set = y[eqs.state_index(i, kPset)] + y[eqs.state_index(i, kRho)];
     }

@@ -128,7 +128,7 @@ TEST(NetworkScenario, PrimaryOnlySitsOffNominal) {
   EXPECT_GT(r.summary["frequency"]["final_max_deviation_hz"].get<double>(), 1e-3);
   const auto& y = r.result.final_state;
   for (int i = 0; i < 4; ++i) {
-    EXPECT_EQ(y[i * kInverterStates + kVn], 1.0);
+    EXPECT_EQ(y[i * kInverterStates + kU], 1.0);
     EXPECT_EQ(y[i * kInverterStates + kRho], 0.0);
   }
   std::printf("primary only: f final dev %.4g Hz\n",

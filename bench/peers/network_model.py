@@ -90,6 +90,11 @@ class Model:
     eta: np.ndarray
     duration: float
     output_interval: float
+    # Set-point limits (theory 10.4): u in [v_min, v_max], |p_set| <= p_max (inf: unrated).
+    limits: bool = True
+    v_min: float = 0.8
+    v_max: float = 1.2
+    p_max: np.ndarray = None
     events: list = field(default_factory=list)  # (time, kind, agent index or -1, dP, dQ, value)
     rtol: float = 1e-6
     atol: float = 1e-9
@@ -123,7 +128,10 @@ def read_scenario(path):
     ctl = sc.get("control", {})
     gains = dict(kV=ctl.get("k_voltage", 1.0), kQ=ctl.get("k_reactive", 1.0),
                  kP=ctl.get("k_power", 1.0), kE=ctl.get("k_energy", 1.0),
-                 E0=ctl.get("soc_reference", 1.0), kf=1.0, kc=1.0,
+                 E0=ctl.get("soc_reference", 1.0), kf=ctl.get("k_frequency", 1.0),
+                 kc=ctl.get("k_frequency_consensus", 1.0),
+                 restoration=ctl.get("frequency_restoration", True),
+                 w=ctl.get("priority_voltage", 0.5),
                  Vr=sc.get("grid", {}).get("reference_voltage", 1.0))
     deg = np.zeros(n_ag)
     lap_r, lap_c, lap_d = [], [], []
@@ -237,6 +245,11 @@ def read_scenario(path):
         p_set=p_set, wc=np.array([v.get("filter_cutoff", 0.0) for v in inv], float),
         cap_kwh=np.array([v.get("capacity_kwh", 0.0) for v in inv], float),
         eta=np.array([v.get("efficiency", 1.0) for v in inv], float),
+        limits=net.get("setpoint_limits", True), v_min=net.get("v_min", 0.8),
+        v_max=net.get("v_max", 1.2),
+        p_max=np.array([v.get("rating_va", 0.0) / s_base
+                        if v.get("rating_va", 0.0) > 0 and net.get("setpoint_limits", True)
+                        else np.inf for v in inv], float),
         duration=scen.get("duration", 10.0), output_interval=scen.get("output_interval", 0.01),
         events=events, rtol=solver.get("rtol", 1e-6), atol=solver.get("atol", 1e-9))
 

@@ -16,7 +16,11 @@ constant impedance). State, per agent i (agents in file order, inverter i is age
     SoC'    = -(S_b / 1000) P / (3600 C) * (1/eta if P > 0 else eta)      (S_b in VA, C in kWh)
     with secondary control (V = |V_b(i)|, Ed = (E0 - SoC) / KP, A = W / lambda per loop):
     uQ = kQ (Aq Qf - Qf),  uV = kV (Av V - V + b (kappa Vr - V))
-    Vn' = uV + KQ uQ,  q_set' = uQ,  p_set' = kP (Ap Pf - Pf) + kE (Ap Ed - Ed)
+    r_vn = uV + KQ uQ,  r_q = uQ  (the law's two Q-V rates), and one integrator per knob:
+    u' = 2 [w uV + (1 - w) (KQ + n) uQ]  (slot 4: the EMF offset u; slot 5: q_set, constant;
+    w = [control] priority_voltage, 1/2 the rate r_vn + n r_q of the old sum Vn + n q_set),
+    p_set' = kP (Ap Pf - Pf) + kE (Ap Ed - Ed),
+    u held in [v_min, v_max] and |p_set| <= rating while the rate points outward
     rho' = k_f (1 - omega) / m - k_c (L rho)    (DAPI; L the in-neighbour Laplacian)
 The initial state is the primary-droop steady state at the inverters' own set points (v_set,
 q_set, p_set, rho = 0), solved with scipy.optimize.root, and SoC = soc0. A load event adds a
@@ -81,12 +85,25 @@ class Plant:
             v = np.abs(vb)
             uq = g["kQ"] * (mo.aq @ qf - qf)
             uv = g["kV"] * (mo.av @ v - v + mo.leader * (mo.kappa * self.vr - v))
-            d[4] = uv + mo.kq * uq
-            d[5] = uq
+            w = g["w"]
+            du = 2.0 * (w * uv + (1.0 - w) * (mo.kq + mo.n) * uq)
             ed = (g["E0"] - soc) / mo.kp
-            d[6] = g["kP"] * (mo.ap @ pf - pf) + g["kE"] * (mo.ap @ ed - ed)
-            d[7] = g["kf"] * (1.0 - omega) / mo.m - g["kc"] * (mo.lap @ rho)
+            dp = g["kP"] * (mo.ap @ pf - pf) + g["kE"] * (mo.ap @ ed - ed)
+            au, ap = self.active(vn, ps, du, dp)
+            d[4] = au * du
+            d[6] = ap * dp
+            if g["restoration"]:
+                d[7] = g["kf"] * (1.0 - omega) / mo.m - g["kc"] * (mo.lap @ rho)
         return d.ravel()
+
+    def active(self, u, ps, du, dp):
+        """Conditional integration: 0 where a knob sits at a limit and its rate points out."""
+        mo = self.mo
+        if not mo.limits:
+            return np.ones_like(u), np.ones_like(u)
+        au = ~(((u >= mo.v_max) & (du > 0)) | ((u <= mo.v_min) & (du < 0)))
+        ap = ~(((ps >= mo.p_max) & (dp > 0)) | ((ps <= -mo.p_max) & (dp < 0)))
+        return au.astype(float), ap.astype(float)
 
     def jac(self, t, x):
         """The analytic Jacobian of rhs: the network enters through P, Q and |V_b| as functions
@@ -141,13 +158,22 @@ class Plant:
             duq = np.zeros((n, 8 * n))
             duq[:, 2 * n:3 * n] = g["kQ"] * (aq - eye)
             duv = g["kV"] * ((av - eye - np.diag(mo.leader)) @ jv)
-            J[4 * n:5 * n] = duv + mo.kq[:, None] * duq
-            J[5 * n:6 * n] = duq
+            w = g["w"]
+            J[4 * n:5 * n] = 2.0 * (w * duv + (1.0 - w) * (mo.kq + mo.n)[:, None] * duq)
             J[blk(6, 1)] = g["kP"] * (apm - eye)
             J[blk(6, 3)] = g["kE"] * (apm - eye) @ np.diag(-1.0 / mo.kp)
-            J[6 * n:7 * n] += 0.0
-            J[7 * n:8 * n] = -g["kf"] * domega / mo.m[:, None]
-            J[blk(7, 7)] -= g["kc"] * mo.lap.toarray()
+            # Knobs held at a limit have rate 0 (rows zeroed, as in the rhs).
+            uv = g["kV"] * (mo.av @ np.abs(vb) - np.abs(vb) +
+                            mo.leader * (mo.kappa * self.vr - np.abs(vb)))
+            uq = g["kQ"] * (mo.aq @ qf - qf)
+            ed = (g["E0"] - soc) / mo.kp
+            au, ap = self.active(vn, ps, 2.0 * (w * uv + (1.0 - w) * (mo.kq + mo.n) * uq),
+                                 g["kP"] * (mo.ap @ pf - pf) + g["kE"] * (mo.ap @ ed - ed))
+            J[4 * n:5 * n] *= au[:, None]
+            J[6 * n:7 * n] *= ap[:, None]
+            if g["restoration"]:
+                J[7 * n:8 * n] = -g["kf"] * domega / mo.m[:, None]
+                J[blk(7, 7)] -= g["kc"] * mo.lap.toarray()
         return J
 
     def initial_state(self):

@@ -104,8 +104,8 @@ std::vector<double> NetworkFleetPlant::plant_state(std::span<const double> y) co
 std::vector<SetPoints> NetworkFleetPlant::set_points(std::span<const double> y) const {
   std::vector<SetPoints> sp;
   for (int i = 0; i < eqs_.num_agents(); ++i) {
-    sp.push_back({y[eqs_.state_index(i, kVn)], y[eqs_.state_index(i, kQset)],
-                  y[eqs_.state_index(i, kPset)]});
+    sp.push_back(
+        {y[eqs_.state_index(i, kU)], y[eqs_.state_index(i, kQset)], y[eqs_.state_index(i, kPset)]});
   }
   return sp;
 }
@@ -118,7 +118,7 @@ std::vector<double> NetworkFleetPlant::solve(std::span<const double> plant_state
   for (int i = 0; i < n; ++i) {
     for (int s = 0; s < kFleetPlantStates; ++s)
       y[eqs_.state_index(i, kPlantSlots[s])] = plant_state[kFleetPlantStates * i + s];
-    y[eqs_.state_index(i, kVn)] = set_points[i].vn;
+    y[eqs_.state_index(i, kU)] = set_points[i].vn;
     y[eqs_.state_index(i, kQset)] = set_points[i].q;
     y[eqs_.state_index(i, kPset)] = set_points[i].p;
   }

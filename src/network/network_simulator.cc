@@ -199,7 +199,7 @@ NetworkSimulationResult simulate_network(NetworkPlantEquations eqs, std::span<co
     track_f.sample(t, f_err, last_event_time);
     std::vector<double> row, freq;
     for (const NodeIndex i : result.recorded) row.push_back(s.agents[i].v);
-    for (const InverterSlot slot : {kQf, kVn, kSoc, kPf})
+    for (const InverterSlot slot : {kQf, kU, kSoc, kPf})
       for (const NodeIndex i : result.recorded)
         row.push_back(y[eqs.state_index(static_cast<int>(i), slot)]);
     for (const NodeIndex i : result.recorded) freq.push_back(s.agents[i].omega * f0);
@@ -254,6 +254,16 @@ NetworkSimulationResult simulate_network(NetworkPlantEquations eqs, std::span<co
     out.final_slack_w = s.slack_p * s_base;
     out.final_slack_var = s.slack_q * s_base;
     out.final_state = y;
+    // The set points' rates at the end (theory 10.4: all tend to 0 at the compromise).
+    std::vector<double> f(static_cast<std::size_t>(eqs.size()));
+    eqs.rates(y.data(), f.data());
+    for (int i = 0; i < eqs.num_agents(); ++i) {
+      out.final_setpoint_rate =
+          std::max({out.final_setpoint_rate, std::abs(f[eqs.state_index(i, kU)]),
+                    std::abs(f[eqs.state_index(i, kPset)])});
+      out.final_restoration_rate =
+          std::max(out.final_restoration_rate, std::abs(f[eqs.state_index(i, kRho)]));
+    }
     return out;
   };
 

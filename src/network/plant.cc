@@ -6,6 +6,7 @@
 #include <algorithm>
 #include <array>
 #include <cmath>
+#include <limits>
 #include <map>
 #include <numbers>
 #include <numeric>
@@ -45,7 +46,25 @@ void NetworkPlantOptions::validate() const {
     throw InputError(fmt::format("frequency consensus gain must be non-negative (got {})",
                                  format_number(k_frequency_consensus)));
   }
+  if (!(priority_voltage >= 0.0 && priority_voltage <= 1.0)) {
+    throw InputError(fmt::format("priority_voltage must be in [0, 1] (got {})",
+                                 format_number(priority_voltage)));
+  }
+  if (!(std::isfinite(v_min) && std::isfinite(v_max) && 0.0 < v_min && v_min < v_max)) {
+    throw InputError(
+        fmt::format("set-point limits need 0 < v_min < v_max (got v_min = {}, "
+                    "v_max = {})",
+                    format_number(v_min), format_number(v_max)));
+  }
 }
+
+namespace {
+// Conditional integration (anti-windup): a knob at or beyond a limit stops integrating while its
+// rate points further out, and moves freely as soon as the rate points back inside.
+bool integrating(double x, double rate, double lo, double hi) {
+  return !((x >= hi && rate > 0.0) || (x <= lo && rate < 0.0));
+}
+}  // namespace
 
 // Everything the residual and the samples need at one state.
 struct NetworkPlantEquations::Evaluation {
@@ -242,7 +261,7 @@ std::vector<double> NetworkPlantEquations::flat_state(std::span<const double> so
     const Inverter& v = net_->inverters()[inverter_of_[i]];
     double* s = y.data() + state_index(i, kDelta);
     s[kSoc] = soc[i];
-    s[kVn] = v.v_set;
+    s[kU] = v.v_set;
     s[kQset] = v.q_set;
     s[kPset] = v.p_set;
   }
@@ -322,7 +341,7 @@ void NetworkPlantEquations::evaluate(const double* y, Evaluation& ev) const {
   for (int i = 0; i < n_; ++i) {
     const Inverter& inv = net_->inverters()[inverter_of_[i]];
     const double* s = y + state_index(i, kDelta);
-    ev.em[i] = s[kVn] - inv.droop_q * (s[kQf] - s[kQset]);
+    ev.em[i] = s[kU] - inv.droop_q * (s[kQf] - s[kQset]);
     ev.e[i] = std::polar(1.0, s[kDelta]) * ev.em[i];
     const Coupling& c = coupling_[i];
     ev.s[i] = ev.e[i] * std::conj(ev.yc[i] * (ev.e[i] - ev.v[c.bus]));
@@ -331,7 +350,16 @@ void NetworkPlantEquations::evaluate(const double* y, Evaluation& ev) const {
   }
 }
 
-void NetworkPlantEquations::rates(const double* y, double* f) const {
+double NetworkPlantEquations::rating_pu(int agent) const {
+  const Inverter& inv = net_->inverters()[inverter_of_[agent]];
+  if (!options_.setpoint_limits || !(inv.rating_va > 0.0))
+    return std::numeric_limits<double>::infinity();
+  return inv.rating_va / (1e6 * net_->base_mva());
+}
+
+void NetworkPlantEquations::rates(const double* y, double* f) const { rates_impl(y, f, nullptr); }
+
+void NetworkPlantEquations::rates_impl(const double* y, double* f, double* raw) const {
   Evaluation ev;
   evaluate(y, ev);
   const double omega_ref = reference_frequency(y);
@@ -354,7 +382,7 @@ void NetworkPlantEquations::rates(const double* y, double* f) const {
     d[kQf] = inv.filter_cutoff * (q - s[kQf]);
     const double cells = p > 0.0 ? p / inv.efficiency : p * inv.efficiency;
     d[kSoc] = -s_base_kw_ * cells / (3600.0 * inv.capacity_kwh);
-    d[kVn] = d[kQset] = d[kPset] = d[kRho] = 0.0;
+    d[kU] = d[kQset] = d[kPset] = d[kRho] = 0.0;
     if (!options_.secondary) continue;
     const auto b = static_cast<std::size_t>(offsets[i]),
                e = static_cast<std::size_t>(offsets[i + 1]);
@@ -369,9 +397,19 @@ void NetworkPlantEquations::rates(const double* y, double* f) const {
         accumulate_messages(received, span(model.scaled_voltage), span(model.scaled_reactive),
                             span(model.scaled_power));
     const SetPointRates r = secondary_rates(a, model.gains, ev.meas[i], avg);
-    d[kVn] = r.vn;
-    d[kQset] = r.q;
-    d[kPset] = r.p;
+    // One integrator per knob (theory 10.4): |E| = u - n (Qf - q_set) has the single offset u,
+    // moved by the priority-weighted errors of the two objectives (w = priority_voltage):
+    //   u' = 2 [w u_V + (1 - w) (KQ + n) u_Q],  u_V = r_vn - KQ r_q,  u_Q = r_q,
+    // so w = 1/2 gives u' = r_vn + n r_q, the rate of the old sum Vn + n q_set: the same
+    // compromise, now an equilibrium of the states (u' = 0 there).
+    const double w = options_.priority_voltage, kq = model.agents[i].droop_q;
+    const double du = 2.0 * (w * r.vn + ((1.0 - w) * (kq + inv.droop_q) - w * kq) * r.q);
+    const double dp = r.p;
+    if (raw) raw[2 * i] = du, raw[2 * i + 1] = dp;
+    const bool lim = options_.setpoint_limits;
+    const double pmax = rating_pu(i);
+    d[kU] = !lim || integrating(s[kU], du, options_.v_min, options_.v_max) ? du : 0.0;
+    d[kPset] = integrating(s[kPset], dp, -pmax, pmax) ? dp : 0.0;
     if (options_.frequency_restoration) {
       double consensus = 0.0;
       for (std::size_t k = b; k < e; ++k)
@@ -418,6 +456,16 @@ void NetworkPlantEquations::assemble(const double* y, double cj, Sink& add) cons
   const bool islanded = reference_agent_ >= 0;
   const auto offsets = model.graph.row_offsets();
   const auto neighbours = model.graph.in_neighbours();
+  // Which knobs integrate (1) or sit at a limit (0): the rates before and after the limits.
+  std::vector<double> active(2 * static_cast<std::size_t>(n_), 1.0);
+  if (options_.secondary && options_.setpoint_limits) {
+    std::vector<double> f(static_cast<std::size_t>(size())), raw(active.size());
+    rates_impl(y, f.data(), raw.data());
+    for (int i = 0; i < n_; ++i) {
+      active[2 * i] = f[state_index(i, kU)] == raw[2 * i] ? 1.0 : 0.0;
+      active[2 * i + 1] = f[state_index(i, kPset)] == raw[2 * i + 1] ? 1.0 : 0.0;
+    }
+  }
   // Adds coefficient c (complex: Re to row r, Im to row r + 1)... helpers below.
   for (int i = 0; i < n_; ++i) {
     const Inverter& inv = net_->inverters()[inverter_of_[i]];
@@ -456,7 +504,7 @@ void NetworkPlantEquations::assemble(const double* y, double cj, Sink& add) cons
       add(row + kSoc, column, soc_scale * ds.real());
     };
     power_rows(col(i, kDelta), ds_ddelta);
-    power_rows(col(i, kVn), ds_dem);
+    power_rows(col(i, kU), ds_dem);
     power_rows(col(i, kQf), -n * ds_dem);
     power_rows(col(i, kQset), n * ds_dem);
     if (vb >= 0) {
@@ -474,12 +522,15 @@ void NetworkPlantEquations::assemble(const double* y, double cj, Sink& add) cons
       power_rows(col(reference_agent_, kRho), mr * ds_dw);
     }
     if (!options_.secondary) continue;
-    // The law (affine): rows Vn, q_set, p_set get -d rates.
+    // The law (affine): rows u and p_set get -d rates; a knob held at its limit has rate 0
+    // (the entries stay in the pattern with value 0).
     const LawCoefficients& L = law_[i];
+    const double pw = options_.priority_voltage, kq = model.agents[i].droop_q;
+    const double wv = 2.0 * pw, wq = 2.0 * ((1.0 - pw) * (kq + n) - pw * kq);
+    const double au = active[2 * i], ap = active[2 * i + 1];
     const auto law_rows = [&](long column, const double* coef, double scale) {
-      add(row + kVn, column, -scale * coef[0]);
-      add(row + kQset, column, -scale * coef[1]);
-      add(row + kPset, column, -scale * coef[2]);
+      add(row + kU, column, -scale * au * (wv * coef[0] + wq * coef[1]));
+      add(row + kPset, column, -scale * ap * coef[2]);
     };
     // |V| at the agent's bus: d|V|/de = e/|V|, d|V|/df = f/|V|.
     const auto voltage_columns = [&](int agent, const double* coef, double scale) {
@@ -538,7 +589,7 @@ void NetworkPlantEquations::assemble(const double* y, double cj, Sink& add) cons
       if (frequency_dependent_) di_dw -= ev.dyc[a] * ev.e[a];
       const cd u_a = std::polar(1.0, s[kDelta]);
       complex_column(state_index(a, kDelta), -yc * kJ * ev.e[a]);
-      complex_column(state_index(a, kVn), -yc * u_a);
+      complex_column(state_index(a, kU), -yc * u_a);
       complex_column(state_index(a, kQf), yc * u_a * inv.droop_q);
       complex_column(state_index(a, kQset), -yc * u_a * inv.droop_q);
     }

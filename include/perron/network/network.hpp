@@ -85,6 +85,22 @@ struct Inverter {
 // inverters' droops share the load and the frequency is an unknown of the power flow.
 enum class NetworkMode { kGridConnected, kIslanded };
 
+// How the network plant maps the secondary loops onto the inverters' knobs (theory 10.4).
+struct NetworkPlantOptions {
+  bool secondary = true;  // false: set points and rho constant (primary droop only)
+  // w in [0, 1]: u' = 2 [w u_V + (1 - w) (KQ + n) u_Q] (theory 10.4, alpha of 11); 0.5 weighs
+  // the two loops as the old two-integrator mapping did (the same compromise equilibrium).
+  double priority_voltage = 0.5;
+  // Set-point limits with conditional integration: u in [v_min, v_max] p.u., |p_set| within
+  // the inverter's rating (when rating_va > 0).
+  bool setpoint_limits = true;
+  double v_min = 0.8, v_max = 1.2;
+  bool frequency_restoration = true;   // DAPI offsets rho (only with secondary control)
+  double k_frequency = 1.0;            // k_f, 1/s: the rate at which the frequency error decays
+  double k_frequency_consensus = 1.0;  // k_c, 1/s: averaging of rho over the graph's links
+  void validate() const;               // InputError naming the violated constraint
+};
+
 // The plain data a Network is built from (readers fill it in).
 struct NetworkSpec {
   std::vector<Bus> buses;
@@ -100,7 +116,8 @@ struct NetworkSpec {
   // Line and coupling reactances X = omega L: follow the frequency (true) or stay at their
   // nominal-frequency values (false, the usual quasi-stationary assumption).
   bool frequency_dependent_reactance = false;
-  std::string source;  // file the network was read from (for messages), may be empty
+  NetworkPlantOptions plant;  // [control] / [network] keys of the set-point mapping
+  std::string source;         // file the network was read from (for messages), may be empty
 };
 
 class Network {

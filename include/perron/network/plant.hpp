@@ -8,11 +8,16 @@
 //     differential rows  F = y_d' - f(y_d, y_a),
 //     algebraic rows     F = KCL at every non-slack bus (Re, Im), V_k = e_k + j f_k:
 //                        0 = sum_j Y_kj V_j - sum_{i at k} y_i E_i + I_load,k(V_k),
-//     omega_i = 1 - m_i (Pf_i - p_set_i - rho_i),   |E_i| = Vn_i - n_i (Qf_i - q_set_i),
+//     omega_i = 1 - m_i (Pf_i - p_set_i - rho_i),   |E_i| = u_i - n_i (Qf_i - q_set_i),
 //     delta_i' = omega_0 (omega_i - omega_ref),  Pf_i' = omega_c (P_i - Pf_i),  (Qf likewise)
 //     SoC_i'   = -1000 S_b P_i / (3600 C_i) * (1/eta if P_i > 0 else eta),
-//     (Vn, q_set, p_set)' = secondary_rates(...) of control_law.hpp on the measurement
-//                           {|V_b(i)|, Qf_i, Pf_i, SoC_i} and the neighbours' messages,
+//     with r = secondary_rates(...) of control_law.hpp on the measurement
+//     {|V_b(i)|, Qf_i, Pf_i, SoC_i} and the neighbours' messages (theory 10.4):
+//     u_i'     = 2 [w u_V + (1 - w) (KQ_i + n_i) u_Q],  u_V = r_vn - KQ_i r_q, u_Q = r_q
+//                (one integrator per knob: the EMF offset u_i, w = priority_voltage;
+//                q_set_i stays constant)
+//     p_set_i' = r_p,
+//     each held at its limit while the rate points outward (conditional integration),
 //     rho_i'   = k_f (1 - omega_i) / m_i - k_c sum_{j in N_i} (rho_i - rho_j)   (DAPI).
 // The Jacobian dF/dy + c_j dF/dy' is analytic and sparse (CSR, fixed pattern) for KLU.
 #include <complex>
@@ -25,16 +30,11 @@
 
 namespace perron::network {
 
-struct NetworkPlantOptions {
-  bool secondary = true;               // false: set points and rho constant (primary droop only)
-  bool frequency_restoration = true;   // DAPI offsets rho (only with secondary control)
-  double k_frequency = 1.0;            // k_f, 1/s: the rate at which the frequency error decays
-  double k_frequency_consensus = 1.0;  // k_c, 1/s: averaging of rho over the graph's links
-  void validate() const;               // InputError naming the violated constraint
-};
-
 // Position of an agent's differential states in y.
-enum InverterSlot : int { kDelta = 0, kPf, kQf, kSoc, kVn, kQset, kPset, kRho, kInverterStates };
+// kU holds the EMF offset u_i (the one integrator of the Q-V side); kQset is the inverter's
+// constant q_set (kept in the layout so |E| = u - n (Qf - q_set) reads as the droop law).
+enum InverterSlot : int { kDelta = 0, kPf, kQf, kSoc, kU, kQset, kPset, kRho, kInverterStates };
+inline constexpr InverterSlot kVn = kU;  // the name before the u mapping (same slot)
 
 // What one agent's inverter does at a state (p.u., frequency p.u. of omega_0).
 struct InverterSample {
@@ -122,6 +122,10 @@ class NetworkPlantEquations {
     double own[4][3];
     double avg[4][3];
   };
+  // The knobs' rates before the limits (u, p_set) per agent, into raw (size 2 n), and f with
+  // conditional integration applied; raw may be null.
+  void rates_impl(const double* y, double* f, double* raw) const;
+  double rating_pu(int agent) const;  // |p_set| bound (infinity when unrated or no limits)
   struct Evaluation;
   void evaluate(const double* y, Evaluation& ev) const;
   template <class Sink>

@@ -33,9 +33,9 @@ struct FrequencySummary {
 };
 
 struct NetworkSimulationResult {
-  // Traces on the output grid, columns V, Q, Vn, E, P of the recorded agents as for the
-  // abstract plant: V = |V| at the inverter's bus, Q and P the filtered measurements the law
-  // reads, Vn the no-load set point, E the SoC. Objectives as there: max_i |V_i - V*_i|,
+  // Traces on the output grid, columns V, Q, Vn (the EMF offset u), E, P of the recorded agents as
+  // for the abstract plant: V = |V| at the inverter's bus, Q and P the filtered measurements the
+  // law reads, Vn the no-load set point, E the SoC. Objectives as there: max_i |V_i - V*_i|,
   // spreads of KQ_i Q_i, SoC_i and KP_i P_i.
   SimulationResult base;
   std::vector<std::vector<double>> frequency_hz;  // per sample, per recorded agent
@@ -49,6 +49,8 @@ struct NetworkSimulationResult {
   // At the end: V_i / (kappa_i V^r_i) per agent.
   std::vector<double> voltage_ratio;
   std::vector<double> final_state;  // y at the end (plant.hpp layout)
+  // max_i |u_i'|, |p_set_i'| and |rho_i'| at the end (p.u./s; limits applied).
+  double final_setpoint_rate = 0.0, final_restoration_rate = 0.0;
   long jacobian_evaluations = 0;
 };
 

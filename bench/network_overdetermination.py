@@ -16,12 +16,13 @@ ask for
     e_Q,i = (A_q Q - Q)_i = 0      (N - 1 independent: xi_q^T e_Q = 0 for every Q)
 i.e. 3N - 2 equations: N - 1 too many. The law (control_law.hpp) settles where its knob stops,
     kV e_V,i + (K^Q_i + n_i) kQ e_Q,i = 0,     i = 1..N          (the compromise)
-(d|E_i|/dt = dVn_i/dt + n_i dq_i^set/dt = u_V + (K^Q + n) u_Q), and Vn_i, q_i^set drift at
-opposite constant rates. This script solves
+(the plant's EMF offset u_i, |E_i| = u_i - n_i (Qf_i - q_i^set), integrates
+u' = 2 [w u_V + (1 - w) (K^Q + n) u_Q] with w = [control] priority_voltage = 1/2 by default,
+docs/theory.md 10.4: every set-point rate is 0 there). This script solves
   1. the full system in least squares (scipy.optimize.least_squares): its residual is not 0;
   2. the compromise (scipy.optimize.root): what each objective misses by;
   3. the priority weight: alpha kV e_V + (1 - alpha) (K^Q + n) kQ e_Q = 0 for alpha in (0, 1)
-     (the law's compromise is a gain ratio; alpha / (1 - alpha) multiplies kV / kQ);
+     (alpha is the plant's priority_voltage w);
   4. the remedy: presets kappa* from a power flow at the nominal operating point (the leader
      keeps V_1 = kappa_1 V^r, the others take the voltages that K^Q-proportional sharing gives
      there); both objectives then hold at that point, and the script shows how far they miss

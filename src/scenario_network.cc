@@ -246,6 +246,11 @@ void read_network_tables(const toml::table& root, Scenario& s) {
   spec.plant.v_min = r.positive("v_min", spec.plant.v_min);
   spec.plant.v_max = r.positive("v_max", spec.plant.v_max);
   read_network_control(root, file, network_plant, spec.plant);
+  try {
+    spec.plant.validate();  // the limits ([control]'s keys were checked at [control])
+  } catch (const InputError& e) {
+    r.fail(*r.node_or_table("v_min"), e.what());
+  }
   const auto units = r.string("units");
   if (units != "si" && units != "pu")
     r.fail(*r.node_or_table("units"), "'units' must be \"si\" or \"pu\"" +

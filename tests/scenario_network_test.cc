@@ -449,5 +449,51 @@ TEST_F(ScenarioNetworkCli, ExampleNetworksConverge) {
 }
 #endif
 
+// The set-point mapping's keys (theory 10.4) map one to one onto NetworkPlantOptions; values
+// out of range and network keys on the abstract plant are errors naming the key.
+TEST(ScenarioNetwork, SetPointMappingKeysMapOntoThePlantOptions) {
+  std::string text = si_network() +
+                     "[control]\npriority_voltage = 0.8\nfrequency_restoration = false\n"
+                     "k_frequency = 2.0\nk_frequency_consensus = 0.5\n";
+  text.replace(text.find("units = \"si\""), 12,
+               "units = \"si\"\nsetpoint_limits = false\nv_min = 0.9\nv_max = 1.1");
+  const Scenario s = parse_scenario(text, "k.toml");
+  ASSERT_TRUE(s.network);
+  const network::NetworkPlantOptions& o = s.network->plant;
+  EXPECT_EQ(o.priority_voltage, 0.8);
+  EXPECT_FALSE(o.frequency_restoration);
+  EXPECT_EQ(o.k_frequency, 2.0);
+  EXPECT_EQ(o.k_frequency_consensus, 0.5);
+  EXPECT_FALSE(o.setpoint_limits);
+  EXPECT_EQ(o.v_min, 0.9);
+  EXPECT_EQ(o.v_max, 1.1);
+  // Defaults when absent.
+  const Scenario d = parse_scenario(si_network(), "d.toml");
+  EXPECT_EQ(d.network->plant.priority_voltage, 0.5);
+  EXPECT_TRUE(d.network->plant.frequency_restoration);
+  EXPECT_TRUE(d.network->plant.setpoint_limits);
+
+  const auto error_of = [](const std::string& t) -> std::string {
+    try {
+      (void)parse_scenario(t, "bad.toml");
+    } catch (const InputError& e) {
+      return e.what();
+    }
+    return "accepted";
+  };
+  EXPECT_NE(error_of(si_network() + "[control]\npriority_voltage = 1.5\n").find("priority_voltage"),
+            std::string::npos);
+  EXPECT_NE(error_of(si_network() + "[control]\nk_frequency = 0\n").find("restoration gain"),
+            std::string::npos);
+  std::string limits = si_network();
+  limits.replace(limits.find("units = \"si\""), 12, "units = \"si\"\nv_min = 1.3");
+  EXPECT_NE(error_of(limits).find("v_min < v_max"), std::string::npos);
+  EXPECT_NE(error_of(std::string(kAgents) + "[control]\npriority_voltage = 0.5\n")
+                .find("'priority_voltage' needs [plant] model = \"network\""),
+            std::string::npos);
+  EXPECT_NE(error_of(si_network() + "[control]\npriority = 0.5\n").find("unknown key 'priority'"),
+            std::string::npos);
+}
+
 }  // namespace
 }  // namespace perron

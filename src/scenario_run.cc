@@ -112,7 +112,9 @@ ScenarioRun run_scenario(Scenario scenario, const RunOptions& options) {
         model.graph.id(x.agent), x.time, x.value));
   }
   if (r.solver_warnings > 0) {
-    warn(fmt::format("ARKODE issued {} warning(s); the first: {}", r.solver_warnings,
+    // The network plant integrates with IDA, the abstract plant with ARKODE.
+    warn(fmt::format("{} issued {} warning(s); the first: {}",
+                     run.kind == RunKind::kNetwork ? "IDA" : "ARKODE", r.solver_warnings,
                      r.first_solver_warning));
   }
   return run;

@@ -18,7 +18,10 @@ endif()
 add_executable(perron_tests ${PERRON_TEST_SOURCES} ${CMAKE_CURRENT_SOURCE_DIR}/test_paths.cc)
 target_link_libraries(perron_tests PRIVATE perron perron_runtime cppzmq GTest::gtest_main rapidcheck fmt::fmt
   nlohmann_json::nlohmann_json Spectra::Spectra)
-# The absolute paths go into test_paths.cc alone (test_paths.hpp says why).
+# The absolute paths go into test_paths.cc alone (test_paths.hpp says why); every test file sees
+# its declarations (-include: a new test needs no include line to use PERRON_SOURCE_DIR).
+target_include_directories(perron_tests PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
+target_compile_options(perron_tests PRIVATE -include test_paths.hpp)
 set(perron_test_cli "")
 if(TARGET perron_cli)
   set(perron_test_cli "$<TARGET_FILE:perron_cli>")

@@ -319,7 +319,8 @@ TEST(PlantServerLockStep, ClosedLoopOverModbusMatchesTheDirectlyIntegratedPlant)
   EXPECT_LT(worst, 5e-4);
   RecordProperty("max_state_difference", format_number(worst));
   const auto rows = rows_of(server.log_csv());
-  const ConstStateView first(initial_state(sc, model), n);
+  const std::vector<double> x0 = initial_state(sc, model);  // the view must not outlive it
+  const ConstStateView first(x0, n);
   EXPECT_GT(std::abs(rows.back()[13] - first.e()[0]), 1e-3);  // E[B1] did move
 }
 

@@ -136,8 +136,9 @@ designer = ")" + ed + "\"\n";
   bad[2] = 9;  // another version
   send_b(bad);
   const comm::EncodedMessage whole = message(32);
-  send_b(std::span(whole).first(40));  // truncated
-  std::vector<std::uint8_t> longer(message(33).begin(), message(33).end());
+  send_b(std::span(whole).first(40));            // truncated
+  const comm::EncodedMessage m33 = message(33);  // one array: begin and end of the same object
+  std::vector<std::uint8_t> longer(m33.begin(), m33.end());
   longer.push_back(0);
   send_b(longer);  // oversized for the codec
   AgentMessage nan_message{std::nan(""), 0, 0, 0, MessageStamp{1, 34, steady_seconds()}};

@@ -81,7 +81,14 @@ ModbusDevice::ModbusDevice(ModbusDeviceOptions options) : options_(std::move(opt
   options_.validate();
   const auto deadline = Clock::now() + std::chrono::duration_cast<Clock::duration>(
                                            std::chrono::duration<double>(options_.timeout));
-  with_retry(deadline, "connect", [] { return 0; });
+  // A constructor that throws runs no destructor: free the context here (a discovery failure
+  // after a successful connect would leak it otherwise).
+  try {
+    with_retry(deadline, "connect", [] { return 0; });
+  } catch (...) {
+    disconnect();
+    throw;
+  }
 }
 
 ModbusDevice::~ModbusDevice() { disconnect(); }

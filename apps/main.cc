@@ -121,10 +121,10 @@ int main(int argc, char** argv) {
       "analyses the closed loops and simulates the voltage, reactive-power and SoC controllers."};
   app.require_subcommand(1);
   app.set_version_flag("--version", "perron 0.1.0");
-  const std::vector<Runner> runners = {add_simulate(app), add_weights(app),  add_centrality(app),
-                                       add_analyze(app),  add_generate(app), add_bench(app),
-                                       add_powerflow(app), add_keys(app),  add_agent(app),
-                                       add_designer(app),  add_launch(app), add_plant(app)};
+  const std::vector<Runner> runners = {add_simulate(app),  add_weights(app),  add_centrality(app),
+                                       add_analyze(app),   add_generate(app), add_bench(app),
+                                       add_powerflow(app), add_keys(app),     add_agent(app),
+                                       add_designer(app),  add_launch(app),   add_plant(app)};
   guard_numeric_options(app);
   if (const std::string why = unknown_subcommand(app, argc, argv); !why.empty()) {
     print_error(why);

@@ -2,9 +2,10 @@
 // The hook between src/scenario.cc and src/scenario_communication.cc: the communication keys
 // are taken out of the parsed TOML before the core reader sees it (so its lists of allowed
 // keys stay as they are) and resolved once the agents are known.
+#include <toml++/toml.h>
+
 #include <optional>
 #include <string>
-#include <toml++/toml.h>
 #include <vector>
 
 #include "perron/scenario_communication.hpp"
